@@ -1,0 +1,48 @@
+"""Lightning callbacks of the project's own: periodic and final evaluation in the task's environment."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+from omegaconf import DictConfig
+
+from crl.evaluate import evaluate, write_report
+from crl.policy import Policy
+
+
+class GoalEvaluation(L.Callback):
+    """Every `eval.every` steps (if > 0) and at the end of training: success rate on the evaluation goals,
+    logged as `eval/success_rate`; the final evaluation also writes eval.json and rollout videos."""
+
+    def __init__(self, cfg: DictConfig, run_dir: Path):
+        self.cfg, self.run_dir = cfg, run_dir
+        self.last_step = -1
+
+    def _policy(self, module) -> Policy:
+        hp = module.hparams
+        return Policy(module.actor, np.asarray(hp.action_low), np.asarray(hp.action_high),
+                      sample=self.cfg.eval.sample_actions, seed=self.cfg.eval.seed)
+
+    def _log(self, trainer: L.Trainer, report: dict) -> None:
+        metrics = {"eval/success_rate": report["success_rate"]}
+        if "random_policy" in report:
+            metrics["eval/random_policy_success_rate"] = report["random_policy"]["success_rate"]
+        for logger in trainer.loggers:
+            logger.log_metrics(metrics, step=trainer.global_step)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        every, step = self.cfg.eval.every, trainer.global_step
+        if every and step % every == 0 and step < trainer.max_steps:
+            report = evaluate(self._policy(pl_module), self.cfg.task, self.cfg.eval, random_baseline=False)
+            report.pop("_videos")
+            self._log(trainer, report)
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        if trainer.global_step == self.last_step:
+            return
+        report = evaluate(self._policy(pl_module), self.cfg.task, self.cfg.eval)
+        self._log(trainer, report)
+        write_report(report, self.run_dir, step=trainer.global_step)
+        self.last_step = trainer.global_step

@@ -1,0 +1,349 @@
+"""Typed configuration schema and loading.
+
+The schema below is the single source of truth for every setting and its default; the YAML files in `conf/`
+hold only differences. A run is composed as
+
+    schema defaults  <-  algo/<name>.yaml  <-  task/<name>.yaml  <-  experiment/<name>.yaml  <-  key=value overrides
+
+where the experiment file may choose the algo and task (its `defaults:` entry) and the command line may choose all
+three groups (`algo=mc_crl task=reach experiment=smoke`). Every paper design decision (D1-D5) is a value here.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field, fields, is_dataclass
+from enum import Enum
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from omegaconf import II, DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+GROUPS = ("experiment", "algo", "task")
+DEFAULT_EXPERIMENT = "default"
+
+
+def doc(default: Any, help: str, *, factory: bool = False):
+    """A dataclass field whose help text `python -m crl.train --help` prints."""
+    if factory:
+        return field(default_factory=default, metadata={"help": help})
+    return field(default=default, metadata={"help": help})
+
+
+class CriticObjective(str, Enum):
+    td = "td"  # C-learning TD variant (paper App. B, Eq. 4): the authors' default
+    mc = "mc"  # Monte-Carlo NCE-binary on relabelled future goals (paper Eq. 2)
+
+
+class GoalSampling(str, Enum):
+    geometric = "geometric"  # truncated geometric over the episode's future (simulation code)
+    uniform = "uniform"  # uniform over the episode's future (real-robot code)
+
+
+class Encoder(str, Enum):
+    cnn = "cnn"  # D1: the 3-layer CNN of the paper
+
+
+@dataclass
+class AlgoConfig:
+    name: str = doc("stable_crl", "name recorded with the run")
+    critic_objective: CriticObjective = doc(CriticObjective.td, "critic loss: td (Eq. 4) or mc (Eq. 2)")
+    discount: float = doc(0.99, "gamma of the TD critic")
+    bc_coef: float = doc(0.05, "lambda of Eq. 5: weight of the behaviour-cloning term in the actor loss")
+    repr_dim: int = doc(16, "dimension of phi(s,a) and psi(g)")
+    twin_critics: bool = doc(True, "two independent (phi, psi) heads; min over twins where a value is used")
+    encoder: Encoder = doc(Encoder.cnn, "D1: image encoder")
+    cnn_channels: list[int] = doc(lambda: [32, 64, 64], "D1: channels of the conv layers", factory=True)
+    cnn_kernels: list[int] = doc(lambda: [8, 4, 3], "D1: kernel sizes", factory=True)
+    cnn_strides: list[int] = doc(lambda: [4, 2, 1], "D1: strides", factory=True)
+    cnn_paddings: list[int] = doc(lambda: [2, 1, 1], "D1: paddings", factory=True)
+    mlp_width: int = doc(1024, "D1: hidden units per MLP layer (critic and actor)")
+    mlp_depth: int = doc(4, "D1: hidden layers per MLP")
+    layernorm: bool = doc(True, "D3: LayerNorm before every non-linearity of the CNN and the MLPs")
+    critic_final_init: float | None = doc(1e-12, "D4: final phi/psi weights ~ Unif[-r, r]; null = default init")
+    actor_final_init: float | None = doc(1e-3, "final actor-mean weights ~ Unif[-r, r]; null = default init")
+    augment_prob: float = doc(0.5, "D5: probability (one coin per batch) of random-crop on the BC inputs")
+    augment_pad: int = doc(4, "D5: replicate padding of the random crop, in pixels")
+    policy_std: float = doc(0.15, "fixed standard deviation of the Gaussian policy")
+    target_tau: float = doc(0.005, "Polyak rate of the target critic (TD objective)")
+    max_importance_weight: float = doc(20.0, "clamp of the TD importance weight w = q/(1-q)")
+    actor_lr: float = doc(3e-4, "Adam learning rate of the actor")
+    critic_lr: float = doc(3e-4, "Adam learning rate of the critic")
+
+
+@dataclass
+class CollectConfig:
+    episodes: int = doc(400, "scripted episodes to collect when the dataset is missing")
+    episode_length: int = doc(50, "frames per collected episode")
+    action_noise: float = doc(0.1, "std of the Gaussian noise added to the scripted actions")
+    seed: int = doc(0, "seed of the scripted collection")
+    workers: int = doc(2, "processes used for collection")
+
+
+@dataclass
+class TaskConfig:
+    name: str = doc("reach", "task name (also names the cached dataset)")
+    module: str = doc("tasks.reach", "importable module implementing the crl.tasks protocol")
+    image_size: int = doc(48, "height = width of observation and goal images")
+    horizon: int = doc(50, "steps per evaluation episode")
+    num_eval_goals: int = doc(50, "size of the task's fixed evaluation-goal set")
+    collect: CollectConfig = doc(CollectConfig, "scripted offline data collection", factory=True)
+    options: dict[str, Any] = doc(dict, "task-specific settings passed to the task module", factory=True)
+
+
+@dataclass
+class DataConfig:
+    path: str | None = doc(None, "dataset folder; null = <cache_dir>/<task>-<settings hash>, collected if missing")
+    cache_dir: str = doc("~/.cache/crl/datasets", "where collected datasets are cached")
+    batch_size: int = doc(2048, "D2: transitions per gradient step")
+    goal_sampling: GoalSampling = doc(GoalSampling.geometric, "future-goal relabelling distribution")
+    goal_discount: float = doc(II("algo.discount"), "gamma of the truncated-geometric goal offsets")
+    val_fraction: float = doc(0.05, "fraction of episodes held out for validation")
+    val_batches: int = doc(10, "validation batches per validation run")
+    num_workers: int = doc(0, "DataLoader worker processes that assemble batches")
+
+
+@dataclass
+class TrainerConfig:
+    max_steps: int = doc(300_000, "gradient steps (one actor + one critic update each)")
+    val_every: int = doc(1000, "validate every this many steps")
+    log_every: int = doc(50, "log training metrics every this many steps")
+    accelerator: str = doc("auto", "Lightning accelerator: auto, cpu, gpu, ...")
+    devices: Any = doc(1, "Lightning devices")
+    precision: str = doc("32-true", "Lightning precision, e.g. 32-true or bf16-mixed")
+    progress_bar: bool = doc(True, "rich progress bar")
+
+
+@dataclass
+class EvalConfig:
+    every: int = doc(0, "evaluate in the environment every this many steps (0 = only at the end)")
+    num_goals: int | None = doc(None, "evaluation goals to use (null = all of the task's)")
+    sample_actions: bool = doc(True, "sample from the policy (authors' evaluation) instead of its mean")
+    videos: int = doc(3, "rollout videos written at the end")
+    batch_envs: int = doc(10, "environments stepped in lockstep, so the policy runs on batches")
+    random_baseline: bool = doc(True, "also evaluate a uniform-random policy on the same goals")
+    seed: int = doc(0, "seed of evaluation resets and action sampling")
+
+
+@dataclass
+class Config:
+    experiment: str = doc(DEFAULT_EXPERIMENT, "experiment preset (conf/experiment/)")
+    seed: int = doc(0, "seed of initialisation, sampling and augmentation")
+    run_dir: str | None = doc(None, "run folder; null = runs/<experiment>-<task>-<algo>-<time>")
+    ckpt_path: str | None = doc(None, "resume from this Lightning checkpoint")
+    logger: str = doc("tensorboard", "extra logger besides CSV: tensorboard, wandb or none")
+    wandb_project: str = doc("stable-crl", "wandb project (logger=wandb runs offline unless WANDB_MODE is set)")
+    algo: AlgoConfig = doc(AlgoConfig, "algorithm (conf/algo/)", factory=True)
+    task: TaskConfig = doc(TaskConfig, "task (conf/task/)", factory=True)
+    data: DataConfig = doc(DataConfig, "offline data and sampling", factory=True)
+    trainer: TrainerConfig = doc(TrainerConfig, "training loop", factory=True)
+    eval: EvalConfig = doc(EvalConfig, "evaluation rollouts", factory=True)
+
+
+class ConfigError(ValueError):
+    """A configuration problem, with a one-line message naming the key and what was expected."""
+
+
+def conf_dir() -> Path:
+    return Path(str(resources.files("crl.conf")))
+
+
+def group_options(group: str) -> list[str]:
+    return sorted(p.stem for p in (conf_dir() / group).glob("*.yaml"))
+
+
+def _group_file(group: str, option: str) -> Path:
+    path = conf_dir() / group / f"{option}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"unknown {group} '{option}'; choose one of: {', '.join(group_options(group))}")
+    return path
+
+
+def _read_yaml(path: Path) -> DictConfig:
+    try:
+        node = OmegaConf.load(path)
+    except Exception as exc:  # yaml errors carry line numbers; keep them in the one line
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from exc
+    if not isinstance(node, DictConfig):
+        raise ConfigError(f"{path}: expected a mapping of keys to values")
+    return node
+
+
+def _check_key(dotted: str) -> None:
+    """Walk the schema so an unknown key is reported with the valid keys at the level where it fails."""
+    node: Any = Config
+    parts = dotted.split(".")
+    for depth, part in enumerate(parts):
+        if not is_dataclass(node):
+            if depth and isinstance(node, type) and node is dict:
+                return  # free-form mapping (task.options)
+            raise ConfigError(f"unknown key '{dotted}': '{'.'.join(parts[:depth])}' has no sub-keys")
+        by_name = {f.name: f for f in fields(node)}
+        if part not in by_name:
+            where = ".".join(parts[:depth]) or "the top level"
+            close = difflib.get_close_matches(part, by_name, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(
+                f"unknown key '{dotted}'{hint}; valid keys at {where}: {', '.join(sorted(by_name))}"
+            )
+        node = _field_type(node, part)
+
+
+def _field_type(cls: type, name: str) -> Any:
+    import typing
+
+    hint = typing.get_type_hints(cls)[name]
+    origin = typing.get_origin(hint)
+    if origin is dict:
+        return dict
+    return hint
+
+
+def _merge(base: DictConfig, update: DictConfig | dict, source: str) -> DictConfig:
+    try:
+        return OmegaConf.merge(base, update)
+    except OmegaConfBaseException as exc:
+        raise ConfigError(f"{source}: {_one_line(exc)}") from exc
+
+
+def _one_line(exc: OmegaConfBaseException) -> str:
+    key = getattr(exc, "full_key", None)
+    msg = str(exc).split("\n")[0]
+    return f"{key}: {msg}" if key else msg
+
+
+def parse_overrides(argv: list[str]) -> tuple[dict[str, str], list[tuple[str, str]]]:
+    """Split `group=option` and `dotted.key=value` arguments."""
+    groups: dict[str, str] = {}
+    dotted: list[tuple[str, str]] = []
+    for arg in argv:
+        if "=" not in arg:
+            raise ConfigError(f"argument '{arg}' is not of the form key=value (see --help)")
+        key, value = arg.split("=", 1)
+        key = key.lstrip("+")
+        if not key:
+            raise ConfigError(f"argument '{arg}' has an empty key")
+        if key in GROUPS:
+            _group_file(key, value)
+            groups[key] = value
+        else:
+            _check_key(key)
+            dotted.append((key, value))
+    return groups, dotted
+
+
+def load_config(argv: list[str] | None = None) -> DictConfig:
+    """Compose, override and validate a run configuration. Raises ConfigError with one line."""
+    groups, dotted = parse_overrides(list(argv or []))
+    experiment_name = groups.get("experiment", DEFAULT_EXPERIMENT)
+    experiment = _read_yaml(_group_file("experiment", experiment_name))
+    chosen = dict(OmegaConf.to_container(experiment.pop("defaults", OmegaConf.create({}))))
+    unknown = set(chosen) - {"algo", "task"}
+    if unknown:
+        raise ConfigError(f"experiment '{experiment_name}': defaults may choose algo and task, not {sorted(unknown)}")
+    chosen.update({k: v for k, v in groups.items() if k != "experiment"})
+
+    cfg = OmegaConf.structured(Config)
+    for group in ("algo", "task"):
+        if group in chosen:
+            path = _group_file(group, chosen[group])
+            cfg = _merge(cfg, {group: _read_yaml(path)}, str(path))
+    cfg = _merge(cfg, experiment, str(_group_file("experiment", experiment_name)))
+    cfg.experiment = experiment_name
+    for key, value in dotted:
+        try:
+            OmegaConf.update(cfg, key, _parse_value(value), merge=True)
+        except OmegaConfBaseException as exc:
+            raise ConfigError(f"{key}={value}: {_one_line(exc).split(': ', 1)[-1]}") from exc
+    validate(cfg)
+    return cfg
+
+
+def _parse_value(value: str) -> Any:
+    """YAML-parse a command-line value so lists, null and numbers work (`algo.cnn_channels=[16,32,32]`)."""
+    import yaml
+
+    try:
+        return yaml.safe_load(value) if value != "" else ""
+    except yaml.YAMLError:
+        return value
+
+
+def validate(cfg: DictConfig) -> None:
+    """Range checks that types alone cannot express."""
+    try:
+        OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    except OmegaConfBaseException as exc:
+        raise ConfigError(_one_line(exc)) from exc
+    a, d, t = cfg.algo, cfg.data, cfg.trainer
+    checks = [
+        (0.0 < a.discount < 1.0, "algo.discount", "a number in (0, 1)"),
+        (0.0 < d.goal_discount < 1.0, "data.goal_discount", "a number in (0, 1)"),
+        (0.0 <= a.bc_coef <= 1.0, "algo.bc_coef", "a number in [0, 1]"),
+        (0.0 <= a.augment_prob <= 1.0, "algo.augment_prob", "a probability in [0, 1]"),
+        (a.augment_pad >= 0, "algo.augment_pad", "a non-negative number of pixels"),
+        (a.repr_dim >= 1, "algo.repr_dim", "a positive integer"),
+        (a.mlp_width >= 1 and a.mlp_depth >= 1, "algo.mlp_width/mlp_depth", "positive integers"),
+        (a.policy_std > 0, "algo.policy_std", "a positive number"),
+        (0.0 < a.target_tau <= 1.0, "algo.target_tau", "a number in (0, 1]"),
+        (
+            len(a.cnn_channels) == len(a.cnn_kernels) == len(a.cnn_strides) == len(a.cnn_paddings) >= 1,
+            "algo.cnn_*",
+            "channels, kernels, strides and paddings lists of one common, non-zero length",
+        ),
+        (d.batch_size >= 2, "data.batch_size", "at least 2 (negatives come from other samples)"),
+        (0.0 <= d.val_fraction < 1.0, "data.val_fraction", "a fraction in [0, 1)"),
+        (d.num_workers >= 0, "data.num_workers", "a non-negative integer"),
+        (t.max_steps >= 1, "trainer.max_steps", "a positive integer"),
+        (t.val_every >= 1 and t.log_every >= 1, "trainer.val_every/log_every", "positive integers"),
+        (cfg.eval.every >= 0, "eval.every", "a non-negative integer"),
+        (cfg.eval.batch_envs >= 1, "eval.batch_envs", "a positive integer"),
+        (cfg.task.image_size >= 8, "task.image_size", "at least 8 pixels"),
+        (cfg.logger in ("tensorboard", "wandb", "none"), "logger", "one of tensorboard, wandb, none"),
+    ]
+    for ok, key, expected in checks:
+        if not ok:
+            raise ConfigError(f"{key}: expected {expected}")
+
+
+def to_yaml(cfg: DictConfig) -> str:
+    return OmegaConf.to_yaml(cfg, resolve=True)
+
+
+def to_container(cfg: DictConfig) -> dict:
+    """Plain builtins only (enums as strings): safe for `torch.load(weights_only=True)` and JSON."""
+    return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+
+
+def from_container(container: dict) -> DictConfig:
+    """Rebuild a typed config from a plain dict (as stored in a checkpoint)."""
+    return _merge(OmegaConf.structured(Config), container, "checkpoint config")
+
+
+def help_text() -> str:
+    lines = [
+        "usage: python -m crl.train [group=option ...] [dotted.key=value ...]",
+        "",
+        "example: python -m crl.train task=reach algo=stable_crl trainer.max_steps=2000 data.batch_size=256 "
+        "seed=1 run_dir=runs/r1",
+        "",
+        "config groups (conf/<group>/<option>.yaml):",
+    ]
+    for group in GROUPS:
+        lines.append(f"  {group}=  {' | '.join(group_options(group))}")
+    lines += ["", "keys (default: help):"]
+
+    def walk(cls: type, prefix: str) -> None:
+        inst = cls()
+        for f in fields(cls):
+            value = getattr(inst, f.name)
+            if is_dataclass(value):
+                walk(type(value), f"{prefix}{f.name}.")
+                continue
+            shown = value.value if isinstance(value, Enum) else value
+            lines.append(f"  {prefix}{f.name}={shown}  {f.metadata.get('help', '')}")
+
+    walk(Config, "")
+    return "\n".join(lines)

@@ -1,0 +1,157 @@
+"""Goal-reaching evaluation: roll a policy out on a task's fixed evaluation goals and judge success on state.
+
+    python -m crl.evaluate ckpt=runs/r1/checkpoints/last.ckpt [eval.num_goals=10] [out=eval.json]
+
+Rollouts run `eval.batch_envs` environments in lockstep so the policy is called on batches.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import imageio.v2 as imageio
+import numpy as np
+from omegaconf import DictConfig
+
+from crl.tasks import load_task
+
+
+class RandomPolicy:
+    """Uniform actions over the action space: the floor a learned policy must clear."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, seed: int = 0):
+        self.low, self.high, self.seed = np.asarray(low), np.asarray(high), seed
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(self.seed if seed is None else seed)
+
+    def select_action(self, obs_image: np.ndarray, goal_image: np.ndarray) -> np.ndarray:
+        shape = (len(obs_image), len(self.low)) if np.ndim(obs_image) == 4 else (len(self.low),)
+        return self.rng.uniform(self.low, self.high, shape).astype(np.float32)
+
+
+@dataclass
+class EvalResult:
+    success: list[bool]
+    final_distance: list[float | None]
+    videos: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.success)) if self.success else float("nan")
+
+    def summary(self) -> dict[str, Any]:
+        return {"success_rate": self.success_rate, "num_goals": len(self.success),
+                "success": [bool(s) for s in self.success], "final_distance": self.final_distance}
+
+
+def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record: set[int] = frozenset()) -> EvalResult:
+    """Run one episode per goal index, `len(envs)` at a time; success is `info["success"]` at the final step."""
+    success: list[bool] = []
+    distance: list[float | None] = []
+    videos: dict[int, np.ndarray] = {}
+    policy.reset(seed)
+    for lo in range(0, len(goal_indices), len(envs)):
+        chunk = goal_indices[lo:lo + len(envs)]
+        active = envs[:len(chunk)]
+        obs = [env.reset(seed=seed + k, options={"goal_index": k})[0] for env, k in zip(active, chunk, strict=True)]
+        frames = {k: [] for k in chunk if k in record}
+        done = [False] * len(chunk)
+        infos: list[dict] = [{} for _ in chunk]
+        while not all(done):
+            for i, k in enumerate(chunk):
+                if k in frames:
+                    frames[k].append(np.concatenate([obs[i]["image"], obs[i]["goal_image"]], axis=1))
+            actions = policy.select_action(np.stack([o["image"] for o in obs]), np.stack([o["goal_image"] for o in obs]))
+            for i, env in enumerate(active):
+                if done[i]:
+                    continue
+                obs[i], _, terminated, truncated, infos[i] = env.step(actions[i])
+                done[i] = terminated or truncated
+        success += [bool(info["success"]) for info in infos]
+        distance += [info.get("distance") for info in infos]
+        videos |= {k: np.stack(v) for k, v in frames.items()}
+    return EvalResult(success, distance, videos)
+
+
+def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_baseline: bool | None = None,
+             envs: list | None = None) -> dict[str, Any]:
+    """Success of `policy` (and optionally of a random policy) on the task's evaluation goals."""
+    task = load_task(task_cfg)
+    num_goals = min(eval_cfg.num_goals or task_cfg.num_eval_goals, task_cfg.num_eval_goals)
+    own_envs = envs is None
+    envs = envs or [task.make_env(task_cfg) for _ in range(min(eval_cfg.batch_envs, num_goals))]
+    try:
+        goals = list(range(num_goals))
+        result = rollout(policy, envs, goals, eval_cfg.seed, record=set(range(min(eval_cfg.videos, num_goals))))
+        report: dict[str, Any] = {"task": task_cfg.name, "horizon": task_cfg.horizon,
+                                  "sample_actions": bool(eval_cfg.sample_actions), **result.summary()}
+        baseline = eval_cfg.random_baseline if random_baseline is None else random_baseline
+        if baseline:
+            space = envs[0].action_space
+            report["random_policy"] = rollout(RandomPolicy(space.low, space.high, eval_cfg.seed), envs, goals,
+                                              eval_cfg.seed).summary()
+    finally:
+        if own_envs:
+            for env in envs:
+                env.close()
+    report["_videos"] = result.videos
+    return report
+
+
+def write_report(report: dict[str, Any], out_dir: Path, step: int | None = None) -> Path:
+    """eval.json and one GIF per recorded goal (observation | goal, upscaled 4x)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    videos = report.pop("_videos", {})
+    if step is not None:
+        report = {"step": step, **report}
+    path = out_dir / "eval.json"
+    path.write_text(json.dumps(report, indent=2))
+    video_dir = out_dir / "videos"
+    video_dir.mkdir(exist_ok=True)
+    for k, frames in videos.items():
+        big = frames.repeat(4, axis=1).repeat(4, axis=2)
+        imageio.mimsave(video_dir / f"goal_{k:02d}.gif", list(big), duration=0.1, loop=0)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    from crl.config import ConfigError, _check_key, _parse_value, from_container
+    from crl.policy import CheckpointError, Policy
+
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print("usage: python -m crl.evaluate ckpt=<file> [out=<dir>] [device=cpu] [eval.*=... task.*=...]")
+        return 0
+    args = dict(a.split("=", 1) for a in argv if "=" in a)
+    if "ckpt" not in args:
+        print("error: ckpt=<file> is required", file=sys.stderr)
+        return 2
+    try:
+        policy, container = Policy.from_checkpoint(args.pop("ckpt"), device=args.pop("device", "cpu"))
+        out = Path(args.pop("out", "eval"))
+        cfg = from_container(container)
+        from omegaconf import OmegaConf
+
+        for key, value in args.items():
+            _check_key(key)
+            OmegaConf.update(cfg, key, _parse_value(value), merge=True)
+        policy.sample = cfg.eval.sample_actions
+        if (out / "eval.json").exists():
+            raise ConfigError(f"out: {out / 'eval.json'} already exists; choose another out=<dir>")
+        report = evaluate(policy, cfg.task, cfg.eval)
+    except (ConfigError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    path = write_report(report, out)
+    print(f"success rate {report['success_rate']:.3f} on {report['num_goals']} goals -> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

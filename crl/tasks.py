@@ -1,0 +1,68 @@
+"""The seam between the algorithm and the environments.
+
+`crl` never imports `tasks/` or `real_eval/`: a task config names an importable module (`task.module`) that
+provides two functions, and `load_task` imports it at run time:
+
+    make_env(task_cfg) -> gymnasium.Env
+        reset(seed=..., options={"goal_index": k}) starts evaluation goal k (0 <= k < task_cfg.num_eval_goals);
+        observations are dicts with uint8 "image" and "goal_image" (H, W, 3) and float "state"/"goal_state";
+        step(action) returns info["success"] (judged on state); the action space is a gymnasium Box.
+    collect(task_cfg, out, overwrite=False) -> Path
+        writes the task's scripted offline dataset to `out` in the crl.data format.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from crl.config import ConfigError
+
+REQUIRED = ("make_env", "collect")
+
+
+def load_task(task_cfg: DictConfig) -> ModuleType:
+    try:
+        module = importlib.import_module(task_cfg.module)
+    except ModuleNotFoundError as exc:
+        raise ConfigError(f"task.module: cannot import '{task_cfg.module}' ({exc})") from exc
+    missing = [name for name in REQUIRED if not callable(getattr(module, name, None))]
+    if missing:
+        raise ConfigError(f"task.module: '{task_cfg.module}' does not define {', '.join(missing)} (see crl/tasks.py)")
+    return module
+
+
+def collection_key(task_cfg: DictConfig) -> str:
+    """A short hash of every setting that changes the collected data, naming its cache folder."""
+    settings: dict[str, Any] = {
+        "name": task_cfg.name,
+        "module": task_cfg.module,
+        "image_size": task_cfg.image_size,
+        "collect": OmegaConf.to_container(task_cfg.collect, resolve=True),
+        "options": OmegaConf.to_container(task_cfg.options, resolve=True),
+    }
+    settings["collect"].pop("workers", None)  # changes speed, not data
+    return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def dataset_path(cfg: DictConfig) -> Path:
+    if cfg.data.path:
+        return Path(cfg.data.path).expanduser()
+    return Path(cfg.data.cache_dir).expanduser() / f"{cfg.task.name}-{collection_key(cfg.task)}"
+
+
+def ensure_dataset(cfg: DictConfig, log=print) -> Path:
+    """The run's dataset; collected into the cache when `data.path` is unset and the cache has none."""
+    path = dataset_path(cfg)
+    if path.exists():
+        return path
+    if cfg.data.path:
+        raise FileNotFoundError(f"data.path: {path} does not exist (unset data.path to collect the task's dataset)")
+    log(f"collecting the '{cfg.task.name}' dataset into {path} ...")
+    return Path(load_task(cfg.task).collect(cfg.task, path))

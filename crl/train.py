@@ -1,0 +1,151 @@
+"""Train stable contrastive RL:  python -m crl.train [group=option ...] [dotted.key=value ...]
+
+With no arguments it runs the default experiment: collects the task's dataset into the cache if missing,
+trains, evaluates and prints where the results are. `--help` lists the groups, options and keys.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import sys
+import time
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from crl.config import ConfigError, help_text, load_config, to_container, to_yaml
+
+CHECKPOINT_MONITOR = "val/critic/loss"
+
+
+def resolve_run_dir(cfg: DictConfig) -> Path:
+    if cfg.run_dir:
+        return Path(cfg.run_dir).expanduser()
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{cfg.experiment}-{cfg.task.name}-{cfg.algo.name}-{stamp}"
+
+
+def prepare_run_dir(cfg: DictConfig) -> Path:
+    """The run folder; an existing non-empty one is only reused to resume from a checkpoint."""
+    run_dir = resolve_run_dir(cfg)
+    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.ckpt_path:
+        raise ConfigError(f"run_dir: {run_dir} already holds a run; choose a new run_dir or resume with ckpt_path=")
+    if cfg.ckpt_path and not Path(cfg.ckpt_path).expanduser().is_file():
+        raise ConfigError(f"ckpt_path: {cfg.ckpt_path} is not a file")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_file = run_dir / "config.yaml"
+    if config_file.exists():  # resuming: keep the original, record what this leg ran with beside it
+        stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+        config_file = run_dir / f"config.resume-{stamp}.yaml"
+    config_file.write_text(to_yaml(cfg))
+    return run_dir
+
+
+def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger, WandbLogger
+
+    # name="" and version="" put metrics.csv directly in the run folder
+    loggers = [CSVLogger(run_dir, name="", version="")]
+    if cfg.logger == "tensorboard":
+        loggers.append(TensorBoardLogger(run_dir, name="tensorboard", version="", default_hp_metric=False))
+    elif cfg.logger == "wandb":
+        offline = os.environ.get("WANDB_MODE", "offline") == "offline"
+        loggers.append(WandbLogger(project=cfg.wandb_project, save_dir=str(run_dir), offline=offline,
+                                   config=to_container(cfg)))
+    return loggers
+
+
+def _quiet_lightning() -> None:
+    import warnings
+
+    # CSVLogger appends to an existing metrics.csv (resume), despite this warning's wording
+    warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*")
+
+
+def train(cfg: DictConfig) -> Path:
+    """Run one training job described by a validated config; returns the run folder."""
+    import lightning as L
+    from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
+
+    from crl.callbacks import GoalEvaluation
+    from crl.data.datamodule import GoalDataModule
+    from crl.module import StableCRL
+    from crl.plots import learning_curve
+    from crl.tasks import ensure_dataset
+
+    _quiet_lightning()
+    start = time.time()
+    data_path = ensure_dataset(cfg)
+    d = cfg.data
+    datamodule = GoalDataModule(data_path, d.batch_size, d.goal_sampling.value, d.goal_discount, d.val_fraction,
+                                d.val_batches, d.num_workers, cfg.seed)
+    run_dir = prepare_run_dir(cfg)  # after the dataset is known good: a bad dataset writes nothing
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    space = datamodule.dataset.meta["action_space"]
+    module = StableCRL(config=to_container(cfg), image_shape=datamodule.image_shape,
+                       action_dim=datamodule.action_dim, action_low=space["low"], action_high=space["high"])
+    ckpt_dir = run_dir / "checkpoints"
+    callbacks = [
+        ModelCheckpoint(dirpath=ckpt_dir, filename="best-step{step}", monitor=CHECKPOINT_MONITOR, mode="min",
+                        save_top_k=1, save_last=True, auto_insert_metric_name=False),
+        GoalEvaluation(cfg, run_dir),
+    ]
+    if cfg.trainer.progress_bar:
+        callbacks.append(RichProgressBar())
+    t = cfg.trainer
+    trainer = L.Trainer(
+        max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, precision=t.precision,
+        logger=make_loggers(cfg, run_dir), callbacks=callbacks, default_root_dir=run_dir,
+        val_check_interval=t.val_every, check_val_every_n_epoch=None, limit_val_batches=d.val_batches,
+        log_every_n_steps=t.log_every, num_sanity_val_steps=0, enable_progress_bar=t.progress_bar,
+        enable_model_summary=False,
+    )
+    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+    # the last step need not fall on a validation step: make last.ckpt the final state
+    trainer.save_checkpoint(ckpt_dir / "last.ckpt", weights_only=False)
+    learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png",
+                   title=f"{cfg.experiment}: {cfg.algo.name} on {cfg.task.name}, seed {cfg.seed}")
+    _print_summary(run_dir, time.time() - start)
+    return run_dir
+
+
+def _print_summary(run_dir: Path, seconds: float) -> None:
+    import json
+
+    report = json.loads((run_dir / "eval.json").read_text())
+    line = f"success rate {report['success_rate']:.2f} on {report['num_goals']} goals"
+    if "random_policy" in report:
+        line += f" (random policy: {report['random_policy']['success_rate']:.2f})"
+    print(f"\n{line}; {seconds / 60:.1f} min\nresults in {run_dir}/ : config.yaml, checkpoints/, metrics.csv, "
+          f"tensorboard/, eval.json, learning_curve.png, videos/")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(help_text())
+        return 0
+    try:
+        cfg = load_config(argv)
+        train(cfg)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, FileExistsError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # DatasetError and CheckpointError are ValueErrors with one-line messages
+        from crl.data.format import DatasetError
+        from crl.policy import CheckpointError
+
+        if isinstance(exc, DatasetError | CheckpointError):
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

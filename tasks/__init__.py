@@ -1,0 +1,16 @@
+"""Simulated goal-conditioned tasks. Each task module implements the `crl.tasks` protocol."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+TASKS = {"reach": "tasks.reach"}
+
+
+def make(name: str, obs: str = "image", image_size: int = 48, **kwargs: Any):
+    """A task's Gymnasium environment: `tasks.make("reach", obs="image", image_size=48)`."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(sorted(TASKS))}")
+    module = importlib.import_module(TASKS[name])
+    return module.make_env_from_kwargs(obs=obs, image_size=image_size, **kwargs)

@@ -1,0 +1,95 @@
+"""Scripted offline data collection shared by every task: parallel rollouts, one atomic dataset write.
+
+A task supplies an environment factory and a scripted policy with `reset(env, rng)` and
+`select_action(obs, env, rng)`; episodes are seeded by their index, so the data do not depend on the number of
+worker processes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from crl.data.format import DatasetWriter
+
+EnvFactory = Callable[[], Any]
+PolicyFactory = Callable[[], Any]
+
+
+def rollout_episode(env: Any, policy: Any, length: int, seed: int) -> dict[str, np.ndarray]:
+    """One scripted episode of `length` frames: image, state and the action chosen at each frame."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)  # no goal_index: a random scene
+    policy.reset(env, rng)
+    images, states, actions = [], [], []
+    for t in range(length):
+        action = policy.select_action(obs, env, rng)
+        images.append(obs["image"])
+        states.append(obs["state"])
+        actions.append(action)
+        if t + 1 < length:  # the last frame's action is recorded but its outcome is not needed
+            obs, *_ = env.step(action)
+    return {"image": np.stack(images), "state": np.stack(states).astype(np.float32),
+            "action": np.stack(actions).astype(np.float32)}
+
+
+_worker: dict[str, Any] = {}
+
+
+def _init_worker(env_factory: EnvFactory, policy_factory: PolicyFactory) -> None:
+    _worker["env"], _worker["policy"] = env_factory(), policy_factory()
+
+
+def _run_chunk(args: tuple[list[int], int]) -> list[dict[str, np.ndarray]]:
+    seeds, length = args
+    return [rollout_episode(_worker["env"], _worker["policy"], length, s) for s in seeds]
+
+
+def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, policy_factory: PolicyFactory,
+                    episodes: int, episode_length: int, seed: int, workers: int, collection: dict,
+                    overwrite: bool = False, progress: bool = True) -> Path:
+    """Roll out `episodes` scripted episodes with `workers` processes and write them as one dataset."""
+    probe = env_factory()
+    obs, _ = probe.reset(seed=0)
+    space = probe.action_space
+    state_dim, image_size = obs["state"].shape[0], obs["image"].shape[:2]
+    probe.close()
+    # seeds from a SeedSequence: independent streams per episode, reproducible from `seed`
+    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(episodes)]
+    chunk = max(1, min(25, episodes // max(1, 4 * workers)))
+    chunks = [(seeds[i:i + chunk], episode_length) for i in range(0, episodes, chunk)]
+    writer = DatasetWriter(out, task=task, image_size=tuple(image_size), state_dim=state_dim,
+                           action_low=space.low, action_high=space.high, collection=collection, overwrite=overwrite)
+    columns = (TextColumn("collecting {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
+               TimeRemainingColumn())
+    try:
+        with Progress(*columns, disable=not progress, transient=True) as bar:
+            job = bar.add_task("collect", total=episodes, name=task)
+            if workers <= 1:
+                _init_worker(env_factory, policy_factory)
+                results = map(_run_chunk, chunks)
+            else:
+                # spawn: each worker opens its own offscreen GL context
+                pool = ProcessPoolExecutor(workers, mp.get_context("spawn"), _init_worker,
+                                           (env_factory, policy_factory))
+                results = pool.map(_run_chunk, chunks)
+            for episode_chunk in results:
+                for episode in episode_chunk:
+                    writer.add_episode(**episode)
+                bar.advance(job, len(episode_chunk))
+            if workers > 1:
+                pool.shutdown()
+    except BaseException:
+        writer.abort()  # Ctrl-C or a failure leaves nothing half-written behind
+        raise
+    finally:
+        if "env" in _worker:
+            _worker["env"].close()
+        _worker.clear()
+    return writer.close()
