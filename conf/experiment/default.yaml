@@ -11,5 +11,7 @@ data:
 trainer:
   max_steps: 2000
   val_every: 250
+  # AMX-BF16 on these CPUs makes a step ~1.4x faster (docs/results.md)
+  precision: bf16-mixed
 eval:
   every: 500

@@ -1,0 +1,134 @@
+"""The on-disk episode format: round trip, atomic writes, and one clear error per kind of bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from crl.data.format import DatasetError, DatasetWriter, open_dataset
+
+
+def episode(n, seed=0, size=8):
+    rng = np.random.default_rng(seed)
+    return {"image": rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8),
+            "state": rng.normal(size=(n, 4)).astype(np.float32),
+            "action": rng.uniform(-1, 1, (n, 2)).astype(np.float32)}
+
+
+def write(path, lengths=(5, 3, 7), **kwargs):
+    with DatasetWriter(path, task="t", image_size=8, state_dim=4, action_low=[-1, -1], action_high=[1, 1],
+                       collection={"noise": 0.1}, **kwargs) as w:
+        for i, n in enumerate(lengths):
+            w.add_episode(**episode(n, seed=i))
+    return path
+
+
+def test_round_trip(tmp_path):
+    path = write(tmp_path / "ds")
+    ds = open_dataset(path)
+    assert ds.num_episodes == 3 and ds.num_frames == 15
+    assert ds.episode_bounds.tolist() == [0, 5, 8, 15]
+    for i, n in enumerate((5, 3, 7)):
+        for key, value in episode(n, seed=i).items():
+            np.testing.assert_array_equal(ds.episode(i)[key], value)
+    assert isinstance(ds.image, np.memmap)  # random access from disk, not loaded into RAM
+    assert ds.meta["schema_version"] == 1 and ds.meta["task"] == "t"
+    assert ds.meta["action_space"] == {"low": [-1.0, -1.0], "high": [1.0, 1.0]}
+    assert ds.meta["collection"] == {"noise": 0.1}
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folder left
+
+
+def test_existing_dataset_is_never_overwritten(tmp_path):
+    path = write(tmp_path / "ds")
+    before = (path / "image.npy").read_bytes()
+    with pytest.raises(FileExistsError, match="refusing to overwrite"):
+        write(path, lengths=(4,))
+    assert (path / "image.npy").read_bytes() == before
+    write(path, lengths=(4,), overwrite=True)
+    assert open_dataset(path).num_frames == 4
+
+
+def test_failure_while_writing_leaves_nothing(tmp_path):
+    with pytest.raises(RuntimeError):
+        with DatasetWriter(tmp_path / "ds", task="t", image_size=8, state_dim=4, action_low=[-1, -1],
+                           action_high=[1, 1]) as w:
+            w.add_episode(**episode(4))
+            raise RuntimeError("interrupted")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_missing_dataset_and_missing_meta(tmp_path):
+    with pytest.raises(DatasetError, match="no dataset folder"):
+        open_dataset(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DatasetError, match=r"meta\.json: missing"):
+        open_dataset(tmp_path / "empty")
+
+
+def test_missing_field_file(tmp_path):
+    path = write(tmp_path / "ds")
+    (path / "action.npy").unlink()
+    with pytest.raises(DatasetError, match=r"action\.npy: missing \(field 'action'\)"):
+        open_dataset(path)
+
+
+def test_truncated_array(tmp_path):
+    path = write(tmp_path / "ds")
+    data = (path / "image.npy").read_bytes()
+    (path / "image.npy").write_bytes(data[: len(data) // 2])
+    with pytest.raises(DatasetError, match=r"image\.npy: field 'image' cannot be read.*truncated"):
+        open_dataset(path)
+
+
+def test_wrongly_shaped_field(tmp_path):
+    path = write(tmp_path / "ds")
+    np.save(path / "state.npy", np.zeros((14, 4), np.float32))  # one frame short
+    meta = json.loads((path / "meta.json").read_text())
+    meta["fields"].pop("state")
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"state\.npy: field 'state' has 14 frames, image\.npy has 15"):
+        open_dataset(path)
+
+
+def test_shape_disagreeing_with_meta(tmp_path):
+    path = write(tmp_path / "ds")
+    np.save(path / "action.npy", np.zeros((15, 3), np.float32))
+    with pytest.raises(DatasetError, match=r"action\.npy: field 'action' has shape \[15, 3\], meta\.json says \[15, 2\]"):
+        open_dataset(path)
+
+
+def test_wrong_dtype(tmp_path):
+    path = write(tmp_path / "ds")
+    np.save(path / "image.npy", np.zeros((15, 8, 8, 3), np.float32))
+    with pytest.raises(DatasetError, match=r"image\.npy: field 'image' has dtype float32, expected uint8"):
+        open_dataset(path)
+
+
+@pytest.mark.parametrize("bounds, message", [
+    ([0, 5, 5, 15], "episode 1 is empty"),
+    ([0, 5, 6, 15], "episode 1 is of length 1"),
+    ([0, 5, 8, 14], "must run from 0 to the frame count 15"),
+])
+def test_bad_episode_bounds(tmp_path, bounds, message):
+    path = write(tmp_path / "ds")
+    np.save(path / "episode_bounds.npy", np.array(bounds, np.int64))
+    with pytest.raises(DatasetError, match=rf"episode_bounds\.npy: field 'episode_bounds'.*{message}"):
+        open_dataset(path)
+
+
+def test_writer_refuses_short_episodes(tmp_path):
+    with DatasetWriter(tmp_path / "ds", task="t", image_size=8, state_dim=4, action_low=[-1, -1],
+                       action_high=[1, 1]) as w:
+        with pytest.raises(DatasetError, match="has 1 frame"):
+            w.add_episode(**episode(1))
+        w.add_episode(**episode(2))
+    assert open_dataset(tmp_path / "ds").num_episodes == 1
+
+
+def test_schema_version_is_checked(tmp_path):
+    path = write(tmp_path / "ds")
+    meta = json.loads((path / "meta.json").read_text())
+    meta["schema_version"] = 99
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match="field 'schema_version' is 99"):
+        open_dataset(path)

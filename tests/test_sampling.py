@@ -1,0 +1,83 @@
+"""Goal sampler properties: goals stay in the episode's strict future; offsets follow the truncated geometric."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+
+from crl.data.sampling import TransitionSampler, split_episodes, truncated_geometric
+
+
+@pytest.mark.parametrize("max_offset", [0, 1, 5, 40, 300])
+@pytest.mark.parametrize("gamma", [0.5, 0.9, 0.99])
+def test_truncated_geometric_matches_its_distribution(max_offset, gamma):
+    rng = np.random.default_rng(0)
+    n = 40_000
+    k = truncated_geometric(rng, np.full(n, max_offset), gamma)
+    assert k.min() >= 0 and k.max() <= max_offset
+    support = np.arange(max_offset + 1)
+    p = gamma**support * (1 - gamma) / (1 - gamma ** (max_offset + 1))
+    if max_offset == 0:
+        assert np.all(k == 0)
+        return
+    # pool tail bins so each expected count is >= 5 for the chi-square test
+    expected = p * n
+    keep = expected >= 5
+    observed = np.bincount(k, minlength=max_offset + 1).astype(float)
+    obs_binned = np.append(observed[keep], observed[~keep].sum())
+    exp_binned = np.append(expected[keep], expected[~keep].sum())
+    if exp_binned[-1] == 0:
+        obs_binned, exp_binned = obs_binned[:-1], exp_binned[:-1]
+    _, pvalue = stats.chisquare(obs_binned, exp_binned * obs_binned.sum() / exp_binned.sum())
+    assert pvalue > 1e-3
+
+
+def test_sampler_goal_distribution_for_one_position():
+    # one episode of 6 frames; transitions at t = 0..4; from t = 1 the goal is frame 2 + k, k in [0, 3]
+    bounds = np.array([0, 6])
+    sampler = TransitionSampler(bounds, np.array([0]), "geometric", 0.5)
+    out = sampler.sample(np.random.default_rng(0), 200_000)
+    goals = out["goal"][out["observation"] == 1]
+    freq = np.bincount(goals - 2, minlength=4) / len(goals)
+    expected = 0.5 ** np.arange(4) * 0.5 / (1 - 0.5**4)
+    assert freq == pytest.approx(expected, abs=0.01)
+
+
+def test_uniform_option_is_uniform_over_the_future():
+    sampler = TransitionSampler(np.array([0, 6]), np.array([0]), "uniform", 0.99)
+    out = sampler.sample(np.random.default_rng(0), 100_000)
+    goals = out["goal"][out["observation"] == 1]
+    assert np.bincount(goals, minlength=6)[2:] / len(goals) == pytest.approx([0.25] * 4, abs=0.01)
+
+
+@settings(max_examples=60, deadline=None)
+@given(lengths=st.lists(st.integers(2, 30), min_size=1, max_size=8), seed=st.integers(0, 2**31),
+       kind=st.sampled_from(["geometric", "uniform"]))
+def test_goals_never_cross_an_episode_end(lengths, seed, kind):
+    bounds = np.concatenate([[0], np.cumsum(lengths)])
+    sampler = TransitionSampler(bounds, np.arange(len(lengths)), kind, 0.9)
+    out = sampler.sample(np.random.default_rng(seed), 512)
+    episode = np.searchsorted(bounds, out["observation"], side="right") - 1
+    end = bounds[episode + 1]
+    assert np.all(out["next_observation"] == out["observation"] + 1)
+    assert np.all(out["goal"] > out["observation"])  # a strict future frame
+    assert np.all(out["goal"] < end)  # of the same episode
+    assert np.all(out["next_observation"] < end)
+
+
+def test_sampler_uses_only_its_split_and_every_transition():
+    bounds = np.array([0, 3, 7, 10])
+    sampler = TransitionSampler(bounds, np.array([0, 2]), "geometric", 0.9)
+    assert sorted(sampler.frames.tolist()) == [0, 1, 7, 8]
+    out = sampler.sample(np.random.default_rng(0), 4000)
+    assert set(out["observation"].tolist()) == {0, 1, 7, 8}
+
+
+def test_split_is_by_episode_disjoint_and_reproducible():
+    train, val = split_episodes(100, 0.05, seed=3)
+    assert len(val) == 5 and len(train) == 95
+    assert not set(train) & set(val)
+    assert np.array_equal(split_episodes(100, 0.05, seed=3)[1], val)
+    assert len(split_episodes(10, 0.05, seed=0)[1]) == 1  # at least one held-out episode
+    assert len(split_episodes(10, 0.0, seed=0)[1]) == 0
