@@ -6,6 +6,7 @@ from pathlib import Path
 
 import lightning as L
 import numpy as np
+from lightning.pytorch.callbacks import RichProgressBar
 from omegaconf import DictConfig
 
 from crl.evaluate import evaluate, write_report
@@ -46,3 +47,15 @@ class GoalEvaluation(L.Callback):
         self._log(trainer, report)
         write_report(report, self.run_dir, step=trainer.global_step)
         self.last_step = trainer.global_step
+
+
+class StepProgressBar(RichProgressBar):
+    """Lightning sizes the bar by epoch length, which an endless batch stream does not have: size it by
+    `max_steps` instead, so the bar shows steps done, the losses and an ETA."""
+
+    @property
+    def total_train_batches(self) -> int:
+        return self.trainer.max_steps
+
+    def _get_train_description(self, current_epoch: int) -> str:
+        return f"{'Training':{len(self.validation_description)}}"

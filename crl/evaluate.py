@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +67,8 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
             for i, k in enumerate(chunk):
                 if k in frames:
                     frames[k].append(np.concatenate([obs[i]["image"], obs[i]["goal_image"]], axis=1))
-            actions = policy.select_action(np.stack([o["image"] for o in obs]), np.stack([o["goal_image"] for o in obs]))
+            images = np.stack([o["image"] for o in obs])
+            actions = policy.select_action(images, np.stack([o["goal_image"] for o in obs]))
             for i, env in enumerate(active):
                 if done[i]:
                     continue

@@ -58,8 +58,8 @@ class Policy:
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", sample: bool | None = None,
                         seed: int = 0) -> tuple[Policy, dict]:
         """(policy, config container) from a Lightning checkpoint written by `python -m crl.train`."""
-        from crl.module import build_networks
         from crl.config import from_container
+        from crl.module import build_networks
 
         hparams, state = load_checkpoint(path, device)
         cfg = from_container(hparams["config"])
@@ -69,7 +69,8 @@ class Policy:
         try:
             actor.load_state_dict(actor_state)
         except RuntimeError as exc:
-            raise CheckpointError(f"{path}: actor weights do not match its config ({str(exc).splitlines()[0]})") from exc
+            first_line = str(exc).splitlines()[0]
+            raise CheckpointError(f"{path}: actor weights do not match its config ({first_line})") from exc
         actor.to(device)
         policy = cls(actor, hparams["action_low"], hparams["action_high"],
                      cfg.eval.sample_actions if sample is None else sample, seed)

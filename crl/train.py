@@ -7,12 +7,11 @@ trains, evaluates and prints where the results are. `--help` lists the groups, o
 from __future__ import annotations
 
 import datetime as _dt
-import os
 import sys
 import time
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from crl.config import ConfigError, help_text, load_config, to_container, to_yaml
 
@@ -42,35 +41,23 @@ def prepare_run_dir(cfg: DictConfig) -> Path:
     return run_dir
 
 
-def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
-    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger, WandbLogger
-
-    # name="" and version="" put metrics.csv directly in the run folder
-    loggers = [CSVLogger(run_dir, name="", version="")]
-    if cfg.logger == "tensorboard":
-        loggers.append(TensorBoardLogger(run_dir, name="tensorboard", version="", default_hp_metric=False))
-    elif cfg.logger == "wandb":
-        offline = os.environ.get("WANDB_MODE", "offline") == "offline"
-        loggers.append(WandbLogger(project=cfg.wandb_project, save_dir=str(run_dir), offline=offline,
-                                   config=to_container(cfg)))
-    return loggers
-
-
 def _quiet_lightning() -> None:
     import warnings
 
-    # CSVLogger appends to an existing metrics.csv (resume), despite this warning's wording
+    # RunCSVLogger appends to an existing metrics.csv on resume; Lightning's warning says it would delete it
     warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
+    warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
     warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*")
 
 
 def train(cfg: DictConfig) -> Path:
     """Run one training job described by a validated config; returns the run folder."""
     import lightning as L
-    from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
+    from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from crl.callbacks import GoalEvaluation
+    from crl.callbacks import GoalEvaluation, StepProgressBar
     from crl.data.datamodule import GoalDataModule
+    from crl.loggers import make_loggers
     from crl.module import StableCRL
     from crl.plots import learning_curve
     from crl.tasks import ensure_dataset
@@ -93,7 +80,7 @@ def train(cfg: DictConfig) -> Path:
         GoalEvaluation(cfg, run_dir),
     ]
     if cfg.trainer.progress_bar:
-        callbacks.append(RichProgressBar())
+        callbacks.append(StepProgressBar())
     t = cfg.trainer
     trainer = L.Trainer(
         max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, precision=t.precision,

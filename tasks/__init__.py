@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any
+
+# offscreen rendering on the CPU through EGL; must be set before any task module imports mujoco
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 TASKS = {"reach": "tasks.reach"}
 

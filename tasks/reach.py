@@ -8,19 +8,16 @@ success is judged on state: the fingertip within `success_threshold` of the goal
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering on the CPU; must precede `import mujoco`
-
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import mujoco
+import mujoco  # tasks/__init__.py has chosen the EGL backend
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tasks.collect import collect_dataset
+from tasks.rendering import offscreen_renderer
 
 DEFAULTS = {
     "max_delta": 0.02,  # metres per step and axis at |action| = 1
@@ -34,6 +31,7 @@ DEFAULTS = {
 _XML = """
 <mujoco model="reach">
   <option timestep="0.01"/>
+  <default><geom contype="0" conaffinity="0"/></default>  <!-- nothing collides: the tip moves on joints -->
   <visual>
     <quality shadowsize="0" offsamples="0"/>
     <global offwidth="512" offheight="512"/>
@@ -46,13 +44,14 @@ _XML = """
     <light pos="0 0 1.5" dir="0 0 -1" directional="true" diffuse=".8 .8 .8" ambient=".3 .3 .3"/>
     <camera name="top" pos="0 0 0.6" fovy="38"/>
     <geom name="table" type="plane" size=".2 .2 .01" material="table"/>
-    <geom name="mark_a" type="box" pos=".17 .17 .001" size=".02 .02 .001" rgba=".2 .3 .8 1" contype="0" conaffinity="0"/>
-    <geom name="mark_b" type="box" pos="-.17 .17 .001" size=".02 .02 .001" rgba=".2 .7 .3 1" contype="0" conaffinity="0"/>
-    <geom name="mark_c" type="box" pos="-.17 -.17 .001" size=".02 .02 .001" rgba=".8 .7 .2 1" contype="0" conaffinity="0"/>
+    <!-- coloured corner marks: fixed landmarks in every frame -->
+    <geom name="mark_a" type="box" pos=".17 .17 .001" size=".02 .02 .001" rgba=".2 .3 .8 1"/>
+    <geom name="mark_b" type="box" pos="-.17 .17 .001" size=".02 .02 .001" rgba=".2 .7 .3 1"/>
+    <geom name="mark_c" type="box" pos="-.17 -.17 .001" size=".02 .02 .001" rgba=".8 .7 .2 1"/>
     <body name="finger" pos="0 0 .025">
       <joint name="x" type="slide" axis="1 0 0" range="-.16 .16" damping="6"/>
       <joint name="y" type="slide" axis="0 1 0" range="-.16 .16" damping="6"/>
-      <geom name="tip" type="sphere" size=".025" mass=".1" rgba=".9 .15 .15 1" contype="0" conaffinity="0"/>
+      <geom name="tip" type="sphere" size=".025" mass=".1" rgba=".9 .15 .15 1"/>
     </body>
   </worldbody>
   <actuator>
@@ -96,7 +95,7 @@ class ReachEnv(gym.Env):
         self.image_size, self.horizon, self.obs_mode = image_size, horizon, obs
         self.model = mujoco.MjModel.from_xml_string(_XML)
         self.data = mujoco.MjData(self.model)
-        self.renderer = mujoco.Renderer(self.model, image_size, image_size)
+        self.renderer = offscreen_renderer(self.model, image_size, image_size)
         self.camera = self.model.camera("top").id
         self.eval_starts, self.eval_goals = evaluation_goals(num_eval_goals, self.options)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)

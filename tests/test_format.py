@@ -93,7 +93,8 @@ def test_wrongly_shaped_field(tmp_path):
 def test_shape_disagreeing_with_meta(tmp_path):
     path = write(tmp_path / "ds")
     np.save(path / "action.npy", np.zeros((15, 3), np.float32))
-    with pytest.raises(DatasetError, match=r"action\.npy: field 'action' has shape \[15, 3\], meta\.json says \[15, 2\]"):
+    message = r"action\.npy: field 'action' has shape \[15, 3\], meta\.json says \[15, 2\]"
+    with pytest.raises(DatasetError, match=message):
         open_dataset(path)
 
 

@@ -29,7 +29,8 @@ def test_td_loss_averages_twin_heads():
     pos = torch.tensor([[0.5, -0.5]])
     neg = torch.tensor([[1.0, 2.0]])
     w = torch.tensor([3.0])
-    per_head = [(1 - gamma) * softplus(-p) + gamma * 3.0 * softplus(-n) + softplus(n) for p, n in ((0.5, 1.0), (-0.5, 2.0))]
+    heads = ((0.5, 1.0), (-0.5, 2.0))  # (positive, negative) logit of each twin
+    per_head = [(1 - gamma) * softplus(-p) + gamma * 3.0 * softplus(-n) + softplus(n) for p, n in heads]
     loss, _ = td_critic_loss(pos, neg, w, gamma)
     assert loss.item() == pytest.approx(sum(per_head) / 2, rel=1e-6)
 

@@ -97,14 +97,18 @@ def open_dataset(path: str | os.PathLike) -> EpisodeDataset:
     for name in FRAME_FIELDS:
         if arrays[name].shape[0] != num_frames:
             raise DatasetError(
-                f"{path / (name + '.npy')}: field '{name}' has {arrays[name].shape[0]} frames, image.npy has {num_frames}"
+                f"{path / (name + '.npy')}: field '{name}' has {arrays[name].shape[0]} frames, "
+                f"image.npy has {num_frames}"
             )
     if arrays["image"].ndim != 4 or arrays["image"].shape[-1] != 3:
-        raise DatasetError(f"{path / 'image.npy'}: field 'image' has shape {arrays['image'].shape}, expected (N, H, W, 3)")
+        raise DatasetError(
+            f"{path / 'image.npy'}: field 'image' has shape {arrays['image'].shape}, expected (N, H, W, 3)"
+        )
     h, w = meta.get("image_size", [None, None])
     if tuple(arrays["image"].shape[1:3]) != (h, w):
         raise DatasetError(
-            f"{path / 'image.npy'}: field 'image' is {arrays['image'].shape[1:3]} pixels, meta.json says image_size={[h, w]}"
+            f"{path / 'image.npy'}: field 'image' is {arrays['image'].shape[1:3]} pixels, "
+            f"meta.json says image_size={[h, w]}"
         )
     return EpisodeDataset(path=path, meta=meta, **arrays)
 
@@ -210,7 +214,8 @@ class DatasetWriter:
             raise DatasetError(f"{self.path}: episode {len(self.bounds) - 1} has {n} frame(s); need >= 2")
         if not len(state) == len(action) == n:
             raise DatasetError(
-                f"{self.path}: episode {len(self.bounds) - 1} has {n} images, {len(state)} states, {len(action)} actions"
+                f"{self.path}: episode {len(self.bounds) - 1} has {n} images, {len(state)} states, "
+                f"{len(action)} actions"
             )
         if np.asarray(image).dtype != np.uint8:
             raise DatasetError(f"{self.path}: field 'image' must be uint8, got {np.asarray(image).dtype}")

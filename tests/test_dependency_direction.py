@@ -1,0 +1,23 @@
+"""`crl` must not depend on `tasks/` (or MuJoCo): environments meet it through `task.module`."""
+
+import subprocess
+import sys
+
+
+def test_importing_crl_pulls_in_no_task_code():
+    code = ("import sys, crl.train, crl.module, crl.evaluate, crl.policy, crl.data.datamodule, crl.callbacks; "
+            "bad = [m for m in ('tasks', 'mujoco', 'real_eval') if m in sys.modules]; print(bad); "
+            "sys.exit(1 if bad else 0)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_no_crl_module_imports_tasks_statically():
+    from pathlib import Path
+
+    import crl
+
+    for path in Path(crl.__file__).parent.rglob("*.py"):
+        text = path.read_text()
+        assert "import tasks" not in text and "from tasks" not in text, path
+        assert "real_eval" not in text.replace("`real_eval/`", ""), path

@@ -1,0 +1,118 @@
+"""End-to-end runs of `python -m crl.train` on tiny data: artifacts, step counting, exact resume, bad input."""
+
+import csv
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from crl.train import main
+
+ARTIFACTS = ["config.yaml", "checkpoints/last.ckpt", "metrics.csv", "eval.json", "learning_curve.png",
+             "videos/goal_00.gif"]
+
+
+def test_fifty_step_run_writes_every_artifact(smoke_args, tmp_path):
+    assert main(smoke_args) == 0
+    run = tmp_path / "run"
+    for name in ARTIFACTS:
+        assert (run / name).is_file(), name
+    assert list((run / "checkpoints").glob("best-step*.ckpt")), "best-by-validation checkpoint"
+    assert list((run / "tensorboard").glob("events.out.tfevents.*"))
+    ckpt = torch.load(run / "checkpoints/last.ckpt", weights_only=True)  # no arbitrary unpickling needed
+    assert ckpt["global_step"] == 50  # one actor + one critic update count as one step
+    report = json.loads((run / "eval.json").read_text())
+    assert report["step"] == 50 and report["num_goals"] == 4 and len(report["success"]) == 4
+    assert 0.0 <= report["success_rate"] <= 1.0 and "random_policy" in report
+    header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+    for key in ("train/critic/loss", "train/actor/loss", "train/actor/bc_loss", "train/actor/q",
+                "train/critic/logits_pos", "train/critic/logits_neg", "train/critic/binary_accuracy",
+                "val/critic/loss", "val/critic/binary_accuracy", "val/actor/bc_loss", "eval/success_rate"):
+        assert key in header, key
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _params(path):
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
+def test_resume_continues_exactly_where_it_stopped(smoke_args, tmp_path):
+    straight = [a for a in smoke_args if not a.startswith("run_dir=")]
+    assert main([*straight, f"run_dir={tmp_path / 'straight'}", "trainer.max_steps=30"]) == 0
+    assert main([*straight, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=15"]) == 0
+    first_leg = _rows(tmp_path / "split/metrics.csv")
+    ckpt = tmp_path / "split/checkpoints/last.ckpt"
+    assert torch.load(ckpt, weights_only=True)["global_step"] == 15
+    assert main([*straight, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=30", f"ckpt_path={ckpt}"]) == 0
+    resumed = torch.load(ckpt, weights_only=True)
+    assert resumed["global_step"] == 30
+    a, b = _params(tmp_path / "straight/checkpoints/last.ckpt"), resumed["state_dict"]
+    assert a.keys() == b.keys()
+    for key in a:  # same batches, same augmentation and action noise, same optimiser state
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    rows = _rows(tmp_path / "split/metrics.csv")
+    kept = [{k: row[k] for k in first_leg[0]} for row in rows[:len(first_leg)]]
+    assert kept == first_leg  # the first leg's metrics are kept (columns may have been added)
+    assert len(rows) > len(first_leg)
+    assert max(int(r["step"]) for r in rows) == 30  # the final evaluation logs at global_step 30
+    assert list((tmp_path / "split").glob("config.resume-*.yaml"))
+
+
+def test_existing_run_dir_is_refused(smoke_args, tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "notes.txt").write_text("keep me")
+    assert main(smoke_args) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert [p.name for p in run.iterdir()] == ["notes.txt"]
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda p: (p / "meta.json").unlink(), "meta.json: missing"),
+    (lambda p: (p / "image.npy").write_bytes((p / "image.npy").read_bytes()[:1000]), "field 'image' cannot be read"),
+    (lambda p: np.save(p / "action.npy", np.zeros((3, 2), np.float32)), "field 'action' has shape"),
+])
+def test_bad_dataset_gives_one_error_and_writes_nothing(smoke_args, reach_dataset, tmp_path, capsys, damage, message):
+    broken = tmp_path / "broken"
+    shutil.copytree(reach_dataset, broken)
+    damage(broken)
+    args = [a for a in smoke_args if not a.startswith("data.path=")] + [f"data.path={broken}"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {broken}") and message in err and "\n" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_missing_explicit_dataset_path(smoke_args, tmp_path, capsys):
+    args = [a for a in smoke_args if not a.startswith("data.path=")] + [f"data.path={tmp_path / 'none'}"]
+    assert main(args) == 2
+    assert "data.path:" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_mc_objective_and_prior_baseline_train(smoke_args, tmp_path):
+    for algo in ("mc_crl", "prior_crl"):
+        args = [a for a in smoke_args if not a.startswith("run_dir=")]
+        assert main([*args, f"algo={algo}", f"run_dir={tmp_path / algo}", "trainer.max_steps=10",
+                     "algo.mlp_width=64", "algo.mlp_depth=1"]) == 0
+        ckpt = torch.load(tmp_path / algo / "checkpoints/last.ckpt", weights_only=True)
+        assert ("target_critic.encoder.net.0.weight" in ckpt["state_dict"]) == (algo == "prior_crl")
+
+
+def test_evaluate_cli_on_a_checkpoint(smoke_args, tmp_path, capsys):
+    from crl.evaluate import main as evaluate_main
+
+    assert main([*smoke_args, "trainer.max_steps=5"]) == 0
+    ckpt = tmp_path / "run/checkpoints/last.ckpt"
+    out = tmp_path / "eval"
+    assert evaluate_main([f"ckpt={ckpt}", f"out={out}", "eval.num_goals=2", "eval.random_baseline=false"]) == 0
+    report = json.loads((out / "eval.json").read_text())
+    assert report["num_goals"] == 2 and "random_policy" not in report
+    assert evaluate_main([f"ckpt={ckpt}", f"out={out}"]) == 2  # never overwrites a report
+    assert "already exists" in capsys.readouterr().err
