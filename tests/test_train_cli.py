@@ -116,3 +116,12 @@ def test_evaluate_cli_on_a_checkpoint(smoke_args, tmp_path, capsys):
     assert report["num_goals"] == 2 and "random_policy" not in report
     assert evaluate_main([f"ckpt={ckpt}", f"out={out}"]) == 2  # never overwrites a report
     assert "already exists" in capsys.readouterr().err
+
+
+def test_wandb_logger_runs_offline_into_the_run_folder(smoke_args, tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    args = [a for a in smoke_args if not a.startswith("logger=")]
+    assert main([*args, "logger=wandb", "trainer.max_steps=5"]) == 0
+    assert list((tmp_path / "run/wandb").glob("offline-run-*"))
+    assert (tmp_path / "run/metrics.csv").is_file()  # CSV is always written
