@@ -1,10 +1,13 @@
-"""Training-step throughput through the real pipeline (dataset on disk -> sampler -> Lightning step).
+"""Benchmarks: training-step throughput, and batch-1 policy latency.
 
     python -m crl.bench [experiment=...] [algo.*=...] [data.batch_size=...] [trainer.precision=bf16-mixed]
                         [bench.steps=30] [bench.warmup=5]
+    python -m crl.bench latency=<file.ckpt|file.pt|file.onnx> [bench.repeats=500]
 
-Writes a synthetic dataset of random frames in the project's format to a temporary folder, trains on it with
-the configured networks and prints milliseconds per step (actor + critic + target update) after warm-up.
+The first writes a synthetic dataset of random frames in the project's format to a temporary folder, trains on it
+through the real pipeline (dataset on disk -> sampler -> Lightning step) and prints milliseconds per step (actor +
+critic + target update) after warm-up. The second times `select_action` on one observation/goal pair, numpy in and
+out, as a robot loop would call it.
 """
 
 from __future__ import annotations
@@ -29,6 +32,27 @@ def synthetic_dataset(path: Path, image_size: int, action_dim: int, episodes: in
     return path
 
 
+def latency(path: str, repeats: int = 500, warmup: int = 20) -> dict[str, float]:
+    """Batch-1 `select_action` latency of a checkpoint or exported policy, in milliseconds."""
+    import torch
+
+    from crl.policy import load_policy
+
+    policy = load_policy(path)
+    h, w = policy.image_size
+    rng = np.random.default_rng(0)
+    obs, goal = (rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(2))
+    times = []
+    for i in range(warmup + repeats):
+        t = time.perf_counter()
+        policy.select_action(obs, goal)
+        if i >= warmup:
+            times.append(1000 * (time.perf_counter() - t))
+    ms = np.array(times)
+    return {"median_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)), "mean_ms": float(ms.mean()),
+            "threads": torch.get_num_threads(), "repeats": repeats}
+
+
 def main(argv: list[str] | None = None) -> int:
     import lightning as L
     import torch
@@ -38,11 +62,15 @@ def main(argv: list[str] | None = None) -> int:
     from crl.module import StableCRL
 
     argv = sys.argv[1:] if argv is None else argv
-    steps, warmup, action_dim = 30, 5, 2
+    steps, warmup, action_dim, repeats, artifact = 30, 5, 2, 500, None
     rest = []
     for arg in argv:
         key, _, value = arg.partition("=")
-        if key == "bench.steps":
+        if key == "latency":
+            artifact = value
+        elif key == "bench.repeats":
+            repeats = int(value)
+        elif key == "bench.steps":
             steps = int(value)
         elif key == "bench.warmup":
             warmup = int(value)
@@ -50,6 +78,11 @@ def main(argv: list[str] | None = None) -> int:
             action_dim = int(value)
         else:
             rest.append(arg)
+    if artifact is not None:
+        result = latency(artifact, repeats)
+        print(f"{artifact}: batch-1 select_action median {result['median_ms']:.3f} ms, p90 {result['p90_ms']:.3f} ms "
+              f"(mean {result['mean_ms']:.3f} ms, {result['repeats']} calls, {result['threads']} torch threads)")
+        return 0
     try:
         cfg = load_config(rest)
     except ConfigError as exc:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import lightning as L
-import numpy as np
 from lightning.pytorch.callbacks import RichProgressBar
 from omegaconf import DictConfig
 
@@ -22,9 +21,7 @@ class GoalEvaluation(L.Callback):
         self.last_step = -1
 
     def _policy(self, module) -> Policy:
-        hp = module.hparams
-        return Policy(module.actor, np.asarray(hp.action_low), np.asarray(hp.action_high),
-                      sample=self.cfg.eval.sample_actions, seed=self.cfg.eval.seed)
+        return Policy.from_module(module, sample=self.cfg.eval.sample_actions, seed=self.cfg.eval.seed)
 
     def _log(self, trainer: L.Trainer, report: dict) -> None:
         metrics = {"eval/success_rate": report["success_rate"]}

@@ -100,6 +100,8 @@ class DataConfig:
     batch_size: int = doc(2048, "D2: transitions per gradient step")
     goal_sampling: GoalSampling = doc(GoalSampling.geometric, "future-goal relabelling distribution")
     goal_discount: float = doc(II("algo.discount"), "gamma of the truncated-geometric goal offsets")
+    normalize_actions: bool = doc(False, "standardise actions by the training split's mean/std (the policy and "
+                                  "exported artifacts un-normalise); sim actions are already in [-1, 1]")
     val_fraction: float = doc(0.05, "fraction of episodes held out for validation")
     val_batches: int = doc(10, "validation batches per validation run")
     num_workers: int = doc(0, "DataLoader worker processes that assemble batches")
@@ -252,6 +254,11 @@ def load_config(argv: list[str] | None = None) -> DictConfig:
             cfg = _merge(cfg, {group: _read_yaml(path)}, str(path))
     cfg = _merge(cfg, experiment, str(_group_file("experiment", experiment_name)))
     cfg.experiment = experiment_name
+    return apply_overrides(cfg, dotted)
+
+
+def apply_overrides(cfg: DictConfig, dotted: list[tuple[str, str]]) -> DictConfig:
+    """Set `dotted.key=value` pairs (already checked against the schema) and validate the result."""
     for key, value in dotted:
         try:
             OmegaConf.update(cfg, key, _parse_value(value), merge=True)

@@ -122,29 +122,30 @@ def write_report(report: dict[str, Any], out_dir: Path, step: int | None = None)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from crl.config import ConfigError, _check_key, _parse_value, from_container
-    from crl.policy import CheckpointError, Policy
+    from crl.config import ConfigError, apply_overrides, from_container, parse_overrides
+    from crl.policy import CheckpointError, load_policy
 
     argv = sys.argv[1:] if argv is None else argv
     if any(a in ("-h", "--help") for a in argv):
-        print("usage: python -m crl.evaluate ckpt=<file> [out=<dir>] [device=cpu] [eval.*=... task.*=...]")
+        print("usage: python -m crl.evaluate ckpt=<file.ckpt|file.pt|file.onnx> [out=<dir>] [device=cpu] "
+              "[eval.*=... task.*=...]\n"
+              "Rebuilds the task from the policy's config; overrides change it (e.g. eval.num_goals=10).")
         return 0
-    args = dict(a.split("=", 1) for a in argv if "=" in a)
-    if "ckpt" not in args:
-        print("error: ckpt=<file> is required", file=sys.stderr)
-        return 2
+    own = {"ckpt", "out", "device"}
+    args = {a.split("=", 1)[0]: a.split("=", 1)[1] for a in argv if a.split("=", 1)[0] in own and "=" in a}
     try:
-        policy, container = Policy.from_checkpoint(args.pop("ckpt"), device=args.pop("device", "cpu"))
-        out = Path(args.pop("out", "eval"))
-        cfg = from_container(container)
-        from omegaconf import OmegaConf
-
-        for key, value in args.items():
-            _check_key(key)
-            OmegaConf.update(cfg, key, _parse_value(value), merge=True)
-        policy.sample = cfg.eval.sample_actions
+        groups, dotted = parse_overrides([a for a in argv if a.split("=", 1)[0] not in own])
+        if groups:
+            raise ConfigError(f"{', '.join(groups)}: the checkpoint fixes its groups; override dotted keys instead")
+        if "ckpt" not in args:
+            raise ConfigError("ckpt=<file> is required")
+        out = Path(args.get("out", "eval"))
         if (out / "eval.json").exists():
             raise ConfigError(f"out: {out / 'eval.json'} already exists; choose another out=<dir>")
+        policy = load_policy(args["ckpt"], device=args.get("device", "cpu"))
+        cfg = apply_overrides(from_container(policy.config), dotted)
+        if policy.sample != cfg.eval.sample_actions and any(k == "eval.sample_actions" for k, _ in dotted):
+            policy = load_policy(args["ckpt"], device=args.get("device", "cpu"), sample=cfg.eval.sample_actions)
         report = evaluate(policy, cfg.task, cfg.eval)
     except (ConfigError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -19,28 +19,9 @@ from torch import nn
 from crl.augment import maybe_random_crop
 from crl.config import CriticObjective
 from crl.losses import actor_loss, contrastive_metrics, mc_critic_loss, td_critic_loss, td_importance_weight
-from crl.networks import ContrastiveCritic, ConvEncoder, GaussianActor, to_float_image
+from crl.networks import build_networks, to_float_image
 
 _TRAIN_STREAM, _VAL_STREAM = 0, 1
-
-
-def build_networks(algo: Any, image_shape: tuple[int, int, int], action_dim: int) -> tuple[GaussianActor,
-                                                                                         ContrastiveCritic]:
-    """The actor and critic of the paper's architecture (App. D) from an `AlgoConfig`."""
-    h, w, c = image_shape
-    if h != w:
-        raise ValueError(f"images must be square, got {h}x{w}")
-
-    def cnn(in_channels: int) -> ConvEncoder:
-        return ConvEncoder(in_channels, h, algo.cnn_channels, algo.cnn_kernels, algo.cnn_strides,
-                           algo.cnn_paddings, algo.layernorm)
-
-    critic = ContrastiveCritic(cnn(c), action_dim, algo.repr_dim, algo.mlp_width, algo.mlp_depth, algo.layernorm,
-                               algo.critic_final_init, num_heads=2 if algo.twin_critics else 1)
-    # the actor has its own CNN over observation and goal stacked on channels: no encoder sharing
-    actor = GaussianActor(cnn(2 * c), action_dim, algo.mlp_width, algo.mlp_depth, algo.layernorm,
-                          algo.actor_final_init, algo.policy_std)
-    return actor, critic
 
 
 @contextmanager
@@ -64,7 +45,8 @@ def _leave_step_uncounted(optimizer: Any) -> None:
 
 class StableCRL(L.LightningModule):
     def __init__(self, config: dict, image_shape: tuple[int, int, int], action_dim: int,
-                 action_low: list[float], action_high: list[float], kind: str = "stable_crl"):
+                 action_low: list[float], action_high: list[float], action_stats: dict | None = None,
+                 kind: str = "stable_crl"):
         super().__init__()
         self.save_hyperparameters()  # plain containers only: checkpoints load with weights_only=True
         self.automatic_optimization = False
@@ -73,6 +55,10 @@ class StableCRL(L.LightningModule):
         self.cfg = from_container(config)
         self.algo = self.cfg.algo
         self.actor, self.critic = build_networks(self.algo, tuple(image_shape), action_dim)
+        # actions are learned in standardised units when the data module computed statistics
+        stats = action_stats or {"mean": [0.0] * action_dim, "std": [1.0] * action_dim}
+        self.register_buffer("action_mean", torch.tensor(stats["mean"], dtype=torch.float32))
+        self.register_buffer("action_std", torch.tensor(stats["std"], dtype=torch.float32))
         self.td = CriticObjective(self.algo.critic_objective) is CriticObjective.td
         if self.td:
             self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
@@ -130,9 +116,12 @@ class StableCRL(L.LightningModule):
     def _images(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         return tuple(to_float_image(batch[k]) for k in ("observation", "next_observation", "goal"))
 
+    def _actions(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return (batch["action"].float() - self.action_mean) / self.action_std
+
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         obs, next_obs, goal = self._images(batch)
-        action = batch["action"].float()
+        action = self._actions(batch)
         generator = self._generator(_TRAIN_STREAM, self.global_step)
         actor_opt, critic_opt = self.optimizers()
         _leave_step_uncounted(actor_opt)
@@ -164,7 +153,7 @@ class StableCRL(L.LightningModule):
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         """The paper's overfitting signals on held-out episodes: critic loss, binary accuracy, BC loss."""
         obs, next_obs, goal = self._images(batch)
-        action = batch["action"].float()
+        action = self._actions(batch)
         loss, metrics = self.critic_objective(obs, action, next_obs, goal, self._generator(_VAL_STREAM, batch_idx))
         bc_loss = -self.actor.log_prob(self.actor(obs, goal), action).mean()
         metrics = metrics | {"critic/loss": loss, "actor/bc_loss": bc_loss}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -142,3 +143,22 @@ class GaussianActor(nn.Module):
         """Reparameterised sample mean + std * eps, so gradients flow into the mean."""
         eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
         return mean + self.std * eps
+
+
+def build_networks(algo: Any, image_shape: tuple[int, int, int], action_dim: int) -> tuple[GaussianActor,
+                                                                                         ContrastiveCritic]:
+    """The actor and critic of the paper's architecture (App. D) from an `AlgoConfig`."""
+    h, w, c = image_shape
+    if h != w:
+        raise ValueError(f"images must be square, got {h}x{w}")
+
+    def cnn(in_channels: int) -> ConvEncoder:
+        return ConvEncoder(in_channels, h, algo.cnn_channels, algo.cnn_kernels, algo.cnn_strides,
+                           algo.cnn_paddings, algo.layernorm)
+
+    critic = ContrastiveCritic(cnn(c), action_dim, algo.repr_dim, algo.mlp_width, algo.mlp_depth, algo.layernorm,
+                               algo.critic_final_init, num_heads=2 if algo.twin_critics else 1)
+    # the actor has its own CNN over observation and goal stacked on channels: no encoder sharing
+    actor = GaussianActor(cnn(2 * c), action_dim, algo.mlp_width, algo.mlp_depth, algo.layernorm,
+                          algo.actor_final_init, algo.policy_std)
+    return actor, critic

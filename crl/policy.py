@@ -1,80 +1,206 @@
-"""A trained actor as a small callable: `policy.reset(); policy.select_action(obs_image, goal_image)`.
+"""A trained policy as a small callable: `policy.reset(); policy.select_action(obs_image, goal_image)`.
 
-Numpy uint8 (H, W, 3) images in (or a batch (N, H, W, 3)), clipped numpy actions out. The same object drives
-evaluation rollouts, replay and a robot. Loading a checkpoint needs neither Lightning nor unpickling of
-arbitrary objects: checkpoints are read with `torch.load(weights_only=True)`.
+Numpy uint8 (H, W, 3) images in (or a batch (N, H, W, 3)), numpy actions out: un-normalised where the training
+data were normalised, clipped to the action space. The same interface serves a Lightning checkpoint (`.ckpt`),
+an exported TorchScript program (`.pt`) and an ONNX model (`.onnx`), so the same object drives evaluation
+rollouts, replay and a robot. Nothing here imports Lightning, and nothing unpickles arbitrary objects:
+checkpoints are read with `torch.load(weights_only=True)`, exported artifacts with their own loaders.
 """
 
 from __future__ import annotations
 
+import json
+import warnings
+from abc import ABC, abstractmethod
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from crl.networks import GaussianActor, to_float_image
 
 CHECKPOINT_KIND = "stable_crl"
+ARTIFACT_KIND = "stable_crl_policy"
 
 
 class CheckpointError(ValueError):
-    pass
+    """A checkpoint or exported policy that cannot be used; the message names the file."""
 
 
-class Policy:
-    def __init__(self, actor: GaussianActor, action_low: np.ndarray, action_high: np.ndarray,
-                 sample: bool = True, seed: int = 0):
+class PolicyHead(nn.Module):
+    """The whole policy as one graph: uint8 images -> actor mean -> (+ std * noise) -> un-normalise -> clip.
+
+    `noise` is standard normal (B, A): zeros give the mean action. Eager evaluation and the exported TorchScript
+    and ONNX programs all run this module, so they agree by construction.
+    """
+
+    def __init__(self, actor: GaussianActor, action_low, action_high, action_mean=None, action_std=None):
+        super().__init__()
+        dim = len(action_low)
         self.actor = actor
-        self.action_low = np.asarray(action_low, np.float32)
-        self.action_high = np.asarray(action_high, np.float32)
-        self.sample = sample
-        self.seed = seed
-        self.reset()
+        self.std = float(actor.std)
+        as_tensor = lambda x, fill: torch.as_tensor(np.full(dim, fill) if x is None else x, dtype=torch.float32)  # noqa: E731
+        self.register_buffer("action_low", as_tensor(action_low, 0.0))
+        self.register_buffer("action_high", as_tensor(action_high, 0.0))
+        self.register_buffer("action_mean", as_tensor(action_mean, 0.0))
+        self.register_buffer("action_std", as_tensor(action_std, 1.0))
 
-    @property
-    def device(self) -> torch.device:
-        return next(self.actor.parameters()).device
+    def forward(self, obs: torch.Tensor, goal: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        mean = self.actor(to_float_image(obs), to_float_image(goal)).float()
+        action = (mean + self.std * noise) * self.action_std + self.action_mean
+        return torch.maximum(torch.minimum(action, self.action_high), self.action_low)
+
+
+class BasePolicy(ABC):
+    """Input checks, seeded action noise and single/batch handling shared by every runtime."""
+
+    def __init__(self, image_size: tuple[int, int], action_dim: int, sample: bool, seed: int,
+                 config: dict | None = None):
+        self.image_size, self.action_dim, self.sample, self.seed = tuple(image_size), action_dim, sample, seed
+        self.config = config or {}
+        self.reset()
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; re-seeds action sampling when `seed` is given."""
         if seed is not None:
             self.seed = seed
-        self.generator = torch.Generator(device=self.device).manual_seed(self.seed)
+        self.rng = np.random.default_rng(self.seed)
+
+    def select_action(self, obs_image: np.ndarray, goal_image: np.ndarray) -> np.ndarray:
+        obs, goal = np.asarray(obs_image), np.asarray(goal_image)
+        single = obs.ndim == 3
+        if single:
+            obs, goal = obs[None], goal[None]
+        expected = (*self.image_size, 3)
+        for name, x in (("obs_image", obs), ("goal_image", goal)):
+            if x.dtype != np.uint8 or x.shape[1:] != expected:
+                raise ValueError(f"{name}: expected uint8 images of shape {expected}, got {x.dtype} {x.shape[1:]}")
+        n = obs.shape[0]
+        noise = (self.rng.standard_normal((n, self.action_dim)) if self.sample
+                 else np.zeros((n, self.action_dim))).astype(np.float32)
+        action = self._run(np.ascontiguousarray(obs), np.ascontiguousarray(goal), noise)
+        return action[0] if single else action
+
+    @abstractmethod
+    def _run(self, obs: np.ndarray, goal: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """Actions (N, A) for uint8 images (N, H, W, 3) and standard-normal noise (N, A)."""
+
+
+class Policy(BasePolicy):
+    """Eager PyTorch policy, from a training module or a Lightning checkpoint."""
+
+    def __init__(self, head: PolicyHead, image_size: tuple[int, int], sample: bool = True, seed: int = 0,
+                 config: dict | None = None):
+        self.head = head
+        super().__init__(image_size, len(head.action_low), sample, seed, config)
+
+    @property
+    def device(self) -> torch.device:
+        return self.head.action_low.device
 
     @torch.no_grad()
-    def select_action(self, obs_image: np.ndarray, goal_image: np.ndarray) -> np.ndarray:
-        single = np.ndim(obs_image) == 3
-        obs = torch.as_tensor(np.asarray(obs_image)[None] if single else np.asarray(obs_image), device=self.device)
-        goal = torch.as_tensor(np.asarray(goal_image)[None] if single else np.asarray(goal_image), device=self.device)
-        was_training = self.actor.training
-        self.actor.eval()
-        mean = self.actor(to_float_image(obs), to_float_image(goal)).float()
-        self.actor.train(was_training)
-        action = self.actor.sample(mean, self.generator) if self.sample else mean
-        action = np.clip(action.cpu().numpy(), self.action_low, self.action_high)
-        return action[0] if single else action
+    def _run(self, obs, goal, noise):
+        as_t = lambda x: torch.tensor(x, device=self.device)  # noqa: E731  (a copy: inputs may be read-only)
+        was_training = self.head.training
+        self.head.eval()
+        action = self.head(as_t(obs), as_t(goal), as_t(noise))
+        self.head.train(was_training)
+        return action.cpu().numpy()
+
+    @classmethod
+    def from_module(cls, module, sample: bool, seed: int) -> Policy:
+        hp = module.hparams
+        head = PolicyHead(module.actor, hp.action_low, hp.action_high, module.action_mean.cpu(),
+                          module.action_std.cpu()).to(module.device)  # shares the module's actor
+        return cls(head, tuple(hp.image_shape[:2]), sample, seed, hp.config)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", sample: bool | None = None,
-                        seed: int = 0) -> tuple[Policy, dict]:
-        """(policy, config container) from a Lightning checkpoint written by `python -m crl.train`."""
+                        seed: int = 0) -> Policy:
         from crl.config import from_container
-        from crl.module import build_networks
+        from crl.networks import build_networks
 
         hparams, state = load_checkpoint(path, device)
         cfg = from_container(hparams["config"])
         actor, _ = build_networks(cfg.algo, tuple(hparams["image_shape"]), hparams["action_dim"])
         prefix = "actor."
-        actor_state = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
         try:
-            actor.load_state_dict(actor_state)
+            actor.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
         except RuntimeError as exc:
             first_line = str(exc).splitlines()[0]
             raise CheckpointError(f"{path}: actor weights do not match its config ({first_line})") from exc
-        actor.to(device)
-        policy = cls(actor, hparams["action_low"], hparams["action_high"],
-                     cfg.eval.sample_actions if sample is None else sample, seed)
-        return policy, hparams["config"]
+        head = PolicyHead(actor, hparams["action_low"], hparams["action_high"], state.get("action_mean"),
+                          state.get("action_std")).to(device)
+        return cls(head, tuple(hparams["image_shape"][:2]), cfg.eval.sample_actions if sample is None else sample,
+                   seed, hparams["config"])
+
+
+class TorchScriptPolicy(BasePolicy):
+    def __init__(self, path: Path, meta: dict, device: str, sample: bool, seed: int):
+        with warnings.catch_warnings():  # TorchScript is in maintenance mode; it still loads without Python code
+            warnings.simplefilter("ignore", FutureWarning)
+            self.program = torch.jit.load(str(path), map_location=device)
+        self.device = device
+        self.takes_noise = meta["sample"]
+        super().__init__(meta["image_size"], meta["action_dim"], sample and meta["sample"], seed, meta["config"])
+
+    @torch.no_grad()
+    def _run(self, obs, goal, noise):
+        args = [torch.tensor(x, device=self.device) for x in (obs, goal)]
+        if self.takes_noise:
+            args.append(torch.tensor(noise, device=self.device))
+        return self.program(*args).cpu().numpy()
+
+
+class OnnxPolicy(BasePolicy):
+    def __init__(self, path: Path, meta: dict, sample: bool, seed: int):
+        try:
+            import onnxruntime
+        except ImportError as exc:
+            raise CheckpointError(f"{path}: ONNX policies need onnxruntime (pip install 'stable-crl[onnx]')") from exc
+        self.session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        self.input_names = [i.name for i in self.session.get_inputs()]
+        super().__init__(meta["image_size"], meta["action_dim"], sample and meta["sample"], seed, meta["config"])
+
+    def _run(self, obs, goal, noise):
+        feeds = dict(zip(self.input_names, (obs, goal, noise), strict=False))
+        return self.session.run(None, feeds)[0]
+
+
+def load_policy(path: str | Path, device: str = "cpu", sample: bool | None = None, seed: int = 0) -> BasePolicy:
+    """A policy from a Lightning checkpoint (`.ckpt`) or an exported artifact (`.pt`, `.onnx` + `.json`).
+
+    `sample=None` keeps the artifact's choice (a checkpoint's `eval.sample_actions`; an export's `sample`).
+    """
+    path = Path(path).expanduser()
+    if path.suffix == ".ckpt":
+        return Policy.from_checkpoint(path, device, sample, seed)
+    meta = read_artifact_metadata(path)
+    use_sample = meta["sample"] if sample is None else sample
+    if meta["format"] == "torchscript":
+        return TorchScriptPolicy(path, meta, device, use_sample, seed)
+    return OnnxPolicy(path, meta, use_sample, seed)
+
+
+def metadata_path(artifact: Path) -> Path:
+    return artifact.with_name(artifact.name + ".json")
+
+
+def read_artifact_metadata(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such policy file")
+    meta_file = metadata_path(path)
+    if not meta_file.is_file():
+        raise CheckpointError(f"{meta_file}: missing; an exported policy needs the metadata written beside it")
+    try:
+        meta = json.loads(meta_file.read_text())
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{meta_file}: not valid JSON ({exc})") from exc
+    if meta.get("kind") != ARTIFACT_KIND or meta.get("format") not in ("torchscript", "onnx"):
+        raise CheckpointError(f"{meta_file}: not a {ARTIFACT_KIND} metadata file (fields 'kind'/'format')")
+    return meta
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[dict, dict]:

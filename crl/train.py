@@ -67,12 +67,13 @@ def train(cfg: DictConfig) -> Path:
     data_path = ensure_dataset(cfg)
     d = cfg.data
     datamodule = GoalDataModule(data_path, d.batch_size, d.goal_sampling.value, d.goal_discount, d.val_fraction,
-                                d.val_batches, d.num_workers, cfg.seed)
+                                d.val_batches, d.num_workers, cfg.seed, d.normalize_actions)
     run_dir = prepare_run_dir(cfg)  # after the dataset is known good: a bad dataset writes nothing
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     space = datamodule.dataset.meta["action_space"]
     module = StableCRL(config=to_container(cfg), image_shape=datamodule.image_shape,
-                       action_dim=datamodule.action_dim, action_low=space["low"], action_high=space["high"])
+                       action_dim=datamodule.action_dim, action_low=space["low"], action_high=space["high"],
+                       action_stats=datamodule.action_stats)
     ckpt_dir = run_dir / "checkpoints"
     callbacks = [
         ModelCheckpoint(dirpath=ckpt_dir, filename="best-step{step}", monitor=CHECKPOINT_MONITOR, mode="min",

@@ -7,8 +7,7 @@ import torch
 from torch import nn
 
 from crl.config import load_config
-from crl.module import build_networks
-from crl.networks import ConvEncoder, GaussianActor
+from crl.networks import ConvEncoder, GaussianActor, build_networks
 
 
 def test_cnn_output_is_64x6x6_at_48_pixels():

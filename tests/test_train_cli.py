@@ -125,3 +125,22 @@ def test_wandb_logger_runs_offline_into_the_run_folder(smoke_args, tmp_path, mon
     assert main([*args, "logger=wandb", "trainer.max_steps=5"]) == 0
     assert list((tmp_path / "run/wandb").glob("offline-run-*"))
     assert (tmp_path / "run/metrics.csv").is_file()  # CSV is always written
+
+
+def test_evaluate_cli_errors(tmp_path, capsys):
+    from crl.evaluate import main as evaluate_main
+
+    assert evaluate_main([]) == 2
+    assert "ckpt=<file> is required" in capsys.readouterr().err
+    assert evaluate_main([f"ckpt={tmp_path / 'none.ckpt'}"]) == 2
+    assert "no such checkpoint file" in capsys.readouterr().err
+    corrupt = tmp_path / "corrupt.ckpt"
+    corrupt.write_bytes(b"not a checkpoint")
+    assert evaluate_main([f"ckpt={corrupt}", f"out={tmp_path / 'e'}"]) == 2
+    assert "not a loadable checkpoint" in capsys.readouterr().err
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": {"kind": "something_else"}}, other)
+    assert evaluate_main([f"ckpt={other}", f"out={tmp_path / 'e'}"]) == 2
+    assert "not a stable_crl checkpoint" in capsys.readouterr().err
+    assert evaluate_main([f"ckpt={other}", "eval.num_goalz=3"]) == 2
+    assert "unknown key 'eval.num_goalz'" in capsys.readouterr().err

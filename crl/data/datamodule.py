@@ -31,6 +31,14 @@ def gather_batch(dataset: EpisodeDataset, indices: dict[str, np.ndarray]) -> dic
     }
 
 
+def action_statistics(dataset: EpisodeDataset, episodes: np.ndarray) -> dict[str, list[float]]:
+    """Per-dimension mean and std of the actions of `episodes` (the training split), std floored at 1e-6."""
+    bounds = dataset.episode_bounds
+    actions = np.concatenate([np.asarray(dataset.action[bounds[e]:bounds[e + 1]]) for e in episodes])
+    mean, std = actions.mean(axis=0), np.maximum(actions.std(axis=0), 1e-6)
+    return {"mean": mean.astype(float).tolist(), "std": std.astype(float).tolist()}
+
+
 class BatchStream(IterableDataset):
     """Endless stream of whole batches; batch for `step` comes from rng([seed, stream, step])."""
 
@@ -73,13 +81,14 @@ class BatchStream(IterableDataset):
 
 class GoalDataModule(L.LightningDataModule):
     def __init__(self, path: str | Path, batch_size: int, goal_sampling: str, goal_discount: float,
-                 val_fraction: float, val_batches: int, num_workers: int, seed: int):
+                 val_fraction: float, val_batches: int, num_workers: int, seed: int, normalize_actions: bool = False):
         super().__init__()
         self.path = Path(path).expanduser()
         self.batch_size, self.goal_sampling, self.goal_discount = batch_size, goal_sampling, goal_discount
         self.val_fraction, self.val_batches, self.num_workers, self.seed = val_fraction, val_batches, num_workers, seed
         self.dataset = open_dataset(self.path)  # validate early: a bad dataset fails before any run folder exists
         self.train_episodes, self.val_episodes = split_episodes(self.dataset.num_episodes, val_fraction, seed)
+        self.action_stats = action_statistics(self.dataset, self.train_episodes) if normalize_actions else None
 
     @property
     def image_shape(self) -> tuple[int, int, int]:

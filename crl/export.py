@@ -1,0 +1,153 @@
+"""Export a trained policy as a standalone artifact: TorchScript or ONNX, with its metadata beside it.
+
+    python -m crl.export ckpt=runs/r1/checkpoints/last.ckpt format=torchscript|onnx out=policy.pt [sample=false]
+
+The artifact takes uint8 (B, H, W, 3) observation and goal images and returns actions (B, A): scaling,
+un-normalisation and clipping are inside it. With `sample=true` it takes a third input, standard-normal noise
+(B, A), and returns clip(un-normalise(mean + std * noise)); by default it returns the mean action.
+`<out>.json` records image size, action space, normalisation, config, training step and version.
+`crl.policy.load_policy(out)` runs it without Lightning.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import uuid
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+import crl
+from crl.policy import ARTIFACT_KIND, CheckpointError, Policy, PolicyHead, load_checkpoint, metadata_path
+
+FORMATS = {"torchscript": ".pt", "onnx": ".onnx"}
+
+
+class _MeanGraph(nn.Module):
+    def __init__(self, head: PolicyHead):
+        super().__init__()
+        self.head = head
+
+    def forward(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        noise = torch.zeros(obs.shape[0], self.head.action_low.shape[0], device=obs.device)
+        return self.head(obs, goal, noise)
+
+
+class _SampledGraph(_MeanGraph):
+    def forward(self, obs: torch.Tensor, goal: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        return self.head(obs, goal, noise)
+
+
+def _example_inputs(policy: Policy, batch: int, sample: bool) -> tuple[torch.Tensor, ...]:
+    h, w = policy.image_size
+    g = torch.Generator().manual_seed(0)
+    images = [torch.randint(0, 256, (batch, h, w, 3), dtype=torch.uint8, generator=g) for _ in range(2)]
+    return (*images, torch.randn(batch, policy.action_dim, generator=g)) if sample else tuple(images)
+
+
+def _write_torchscript(graph: nn.Module, inputs: tuple, path: Path) -> None:
+    with warnings.catch_warnings():  # deprecated in favour of torch.export, but still the portable C++/Python format
+        warnings.simplefilter("ignore", FutureWarning)
+        program = torch.jit.trace(graph, inputs, check_trace=False)
+    program.save(str(path))
+
+
+def _write_onnx(graph: nn.Module, inputs: tuple, path: Path) -> None:
+    names = ["obs", "goal", "noise"][: len(inputs)]
+    batch = torch.export.Dim("batch", min=1, max=4096)
+    warnings.filterwarnings("ignore", message=r".*The axis name: batch will not be used.*")
+    torch.onnx.export(graph, inputs, str(path), input_names=names, output_names=["action"],
+                      dynamic_shapes={name: {0: batch} for name in names}, dynamo=True, external_data=False,
+                      optimize=True, verbose=False)
+
+
+def export_policy(ckpt: str | Path, fmt: str, out: str | Path, sample: bool = False,
+                  overwrite: bool = False) -> Path:
+    """Write `out` and `out.json`; both appear only when complete, and existing files are kept unless asked."""
+    if fmt not in FORMATS:
+        raise ValueError(f"format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    out = Path(out).expanduser()
+    meta_out = metadata_path(out)
+    for existing in (out, meta_out):
+        if existing.exists() and not overwrite:
+            raise FileExistsError(f"{existing}: already exists; refusing to overwrite (pass overwrite=true)")
+    policy = Policy.from_checkpoint(ckpt, "cpu", sample=sample)
+    hparams, state = load_checkpoint(ckpt)
+    head = policy.head.eval()
+    graph = (_SampledGraph if sample else _MeanGraph)(head).eval()
+    inputs = _example_inputs(policy, 2, sample)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        with torch.no_grad():
+            (_write_torchscript if fmt == "torchscript" else _write_onnx)(graph, inputs, tmp)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    meta = artifact_metadata(fmt, sample, policy, hparams, state, ckpt)
+    meta_out.write_text(json.dumps(meta, indent=2))
+    return out
+
+
+def artifact_metadata(fmt: str, sample: bool, policy: Policy, hparams: dict, state: dict, ckpt) -> dict[str, Any]:
+    head = policy.head
+    normalised = not (torch.all(head.action_mean == 0) and torch.all(head.action_std == 1))
+    return {
+        "kind": ARTIFACT_KIND,
+        "format": fmt,
+        "version": crl.__version__,
+        "torch_version": torch.__version__,
+        "image_size": list(policy.image_size),
+        "image_dtype": "uint8",
+        "inputs": ["obs (B, H, W, 3) uint8", "goal (B, H, W, 3) uint8"] + (["noise (B, A) float32"] if sample else []),
+        "output": "action (B, A) float32",
+        "action_dim": policy.action_dim,
+        "action_low": head.action_low.tolist(),
+        "action_high": head.action_high.tolist(),
+        "action_normalization": ({"mean": head.action_mean.tolist(), "std": head.action_std.tolist()}
+                                 if normalised else None),
+        "sample": sample,
+        "policy_std": head.std,
+        "training_step": int(torch.load(ckpt, map_location="cpu", weights_only=True).get("global_step", -1)),
+        "source_checkpoint": str(Path(ckpt).resolve()),
+        "config": hparams["config"],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    usage = "usage: python -m crl.export ckpt=<file.ckpt> format=torchscript|onnx out=<path> [sample=false] " \
+            "[overwrite=false]"
+    if any(a in ("-h", "--help") for a in argv):
+        print(usage)
+        return 0
+    known = {"ckpt", "format", "out", "sample", "overwrite"}
+    args: dict[str, str] = {}
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep or key not in known:
+            print(f"error: unknown argument '{arg}'; {usage[7:]}", file=sys.stderr)
+            return 2
+        args[key] = value
+    missing = [k for k in ("ckpt", "format") if k not in args]
+    if missing:
+        print(f"error: {', '.join(missing)} required; {usage[7:]}", file=sys.stderr)
+        return 2
+    flag = lambda k: args.get(k, "false").lower() in ("1", "true", "yes")  # noqa: E731
+    out = args.get("out") or str(Path(args["ckpt"]).with_suffix(FORMATS.get(args["format"], "")))
+    try:
+        path = export_policy(args["ckpt"], args["format"], out, sample=flag("sample"), overwrite=flag("overwrite"))
+    except (CheckpointError, ValueError, FileExistsError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"exported {path} (+ {metadata_path(path).name})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,154 @@
+"""Exported policies (TorchScript, ONNX) reproduce the trained module's actions and load without Lightning."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from crl.data.format import open_dataset
+from crl.export import export_policy
+from crl.export import main as export_main
+from crl.policy import CheckpointError, load_policy
+from crl.train import main as train_main
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, reach_dataset):
+    """A 5-step run trained on normalised actions, so un-normalisation is part of what is checked."""
+    run = tmp_path_factory.mktemp("export") / "run"
+    assert train_main(["experiment=smoke", f"data.path={reach_dataset}", f"run_dir={run}", "logger=none",
+                       "trainer.max_steps=5", "data.normalize_actions=true", "algo.actor_final_init=0.5"]) == 0
+    return run / "checkpoints/last.ckpt"
+
+
+def expected_actions(ckpt, obs, goal, noise):
+    """The Lightning module's own computation, written out: clip((mu + std * noise) * sigma_a + mu_a)."""
+    from crl.module import StableCRL
+
+    module = StableCRL.load_from_checkpoint(ckpt, map_location="cpu", weights_only=True).eval()
+    with torch.no_grad():
+        to_img = lambda x: torch.from_numpy(x).permute(0, 3, 1, 2).float() / 255  # noqa: E731
+        mean = module.actor(to_img(obs), to_img(goal))
+        action = (mean + module.algo.policy_std * torch.from_numpy(noise)) * module.action_std + module.action_mean
+        low, high = torch.tensor(module.hparams.action_low), torch.tensor(module.hparams.action_high)
+        return torch.clamp(action, low, high).numpy()
+
+
+def inputs(kind, n, reach_dataset):
+    if kind == "random":
+        rng = np.random.default_rng(n)
+        return [rng.integers(0, 256, (n, 48, 48, 3), dtype=np.uint8) for _ in range(2)]
+    ds = open_dataset(reach_dataset)  # real task frames: observations and later frames as goals
+    return [np.array(ds.image[:n]), np.array(ds.image[5:5 + n])]
+
+
+@pytest.mark.parametrize("fmt, suffix", [("torchscript", ".pt"), ("onnx", ".onnx")])
+def test_exported_mean_policy_matches_the_module(checkpoint, reach_dataset, tmp_path, fmt, suffix):
+    out = export_policy(checkpoint, fmt, tmp_path / f"policy{suffix}")
+    policy = load_policy(out)
+    assert not policy.sample
+    for kind in ("random", "real"):
+        for n in (1, 7):
+            obs, goal = inputs(kind, n, reach_dataset)
+            expected = expected_actions(checkpoint, obs, goal, np.zeros((n, 2), np.float32))
+            np.testing.assert_allclose(policy.select_action(obs, goal), expected, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(policy.select_action(obs[0], goal[0]), expected[0], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("fmt, suffix", [("torchscript", ".pt"), ("onnx", ".onnx")])
+def test_exported_sampling_policy_uses_the_given_noise(checkpoint, reach_dataset, tmp_path, fmt, suffix):
+    out = export_policy(checkpoint, fmt, tmp_path / f"policy{suffix}", sample=True)
+    obs, goal = inputs("real", 4, reach_dataset)
+    noise = np.random.default_rng(0).standard_normal((4, 2)).astype(np.float32)
+    policy = load_policy(out)
+    assert policy.sample
+    np.testing.assert_allclose(policy._run(obs, goal, noise), expected_actions(checkpoint, obs, goal, noise),
+                               atol=1e-5, rtol=0)
+    a, b = policy.select_action(obs, goal), policy.select_action(obs, goal)
+    assert not np.allclose(a, b)  # fresh noise each call
+    policy.reset(seed=3)
+    first = policy.select_action(obs, goal)
+    policy.reset(seed=3)
+    np.testing.assert_array_equal(first, policy.select_action(obs, goal))  # seeded
+
+
+def test_checkpoint_policy_matches_the_module(checkpoint, reach_dataset):
+    obs, goal = inputs("real", 3, reach_dataset)
+    policy = load_policy(checkpoint, sample=False)
+    np.testing.assert_allclose(policy.select_action(obs, goal),
+                               expected_actions(checkpoint, obs, goal, np.zeros((3, 2), np.float32)), atol=1e-6)
+
+
+def test_metadata_describes_the_artifact(checkpoint, tmp_path):
+    out = export_policy(checkpoint, "onnx", tmp_path / "policy.onnx")
+    meta = json.loads((tmp_path / "policy.onnx.json").read_text())
+    assert meta["kind"] == "stable_crl_policy" and meta["format"] == "onnx" and meta["sample"] is False
+    assert meta["image_size"] == [48, 48] and meta["action_dim"] == 2 and meta["training_step"] == 5
+    assert meta["action_low"] == [-1.0, -1.0] and meta["action_high"] == [1.0, 1.0]
+    assert len(meta["action_normalization"]["mean"]) == 2 and meta["config"]["task"]["name"] == "reach"
+    assert out.stat().st_size > 0
+
+
+def test_loading_needs_no_lightning(checkpoint, tmp_path):
+    exported = [export_policy(checkpoint, fmt, tmp_path / f"p{sfx}") for fmt, sfx in (("torchscript", ".pt"),
+                                                                                         ("onnx", ".onnx"))]
+    code = ("import sys, numpy as np; from crl.policy import load_policy; "
+            f"paths = {[str(p) for p in [*exported, checkpoint]]!r}; "
+            "x = np.zeros((48, 48, 3), np.uint8); "
+            "[load_policy(p).select_action(x, x) for p in paths]; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('lightning', 'pytorch_lightning')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_bad_files_give_clear_errors(checkpoint, tmp_path):
+    corrupt = tmp_path / "corrupt.ckpt"
+    corrupt.write_bytes(b"\x00garbage")
+    with pytest.raises(CheckpointError, match="not a loadable checkpoint"):
+        load_policy(corrupt)
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": {"kind": "gc_iql"}}, other)
+    with pytest.raises(CheckpointError, match="not a stable_crl checkpoint"):
+        load_policy(other)
+    hostile = tmp_path / "hostile.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": {"kind": "stable_crl"}, "x": Exploit()}, hostile)
+    with pytest.raises(CheckpointError, match="not a loadable checkpoint"):
+        load_policy(hostile)  # weights_only refuses the object; its __reduce__ never runs
+    assert not (tmp_path / "pwned").exists()
+    exported = export_policy(checkpoint, "torchscript", tmp_path / "p.pt")
+    (tmp_path / "p.pt.json").unlink()
+    with pytest.raises(CheckpointError, match=r"p\.pt\.json: missing"):
+        load_policy(exported)
+
+
+class Exploit:
+    def __reduce__(self):
+        import pathlib
+
+        return (pathlib.Path.touch, (pathlib.Path(__file__).parent / "pwned",))
+
+
+def test_export_cli_refuses_to_overwrite_and_bad_arguments(checkpoint, tmp_path, capsys):
+    out = tmp_path / "p.onnx"
+    assert export_main([f"ckpt={checkpoint}", "format=onnx", f"out={out}"]) == 0
+    before = out.read_bytes()
+    assert export_main([f"ckpt={checkpoint}", "format=onnx", f"out={out}"]) == 2
+    assert "refusing to overwrite" in capsys.readouterr().err
+    assert out.read_bytes() == before
+    assert export_main([f"ckpt={checkpoint}", "format=tflite", f"out={tmp_path / 'x'}"]) == 2
+    assert "format: expected one of torchscript, onnx" in capsys.readouterr().err
+    assert export_main([f"ckpt={checkpoint}", "formt=onnx"]) == 2
+    assert "unknown argument 'formt=onnx'" in capsys.readouterr().err
+
+
+def test_evaluate_accepts_exported_artifacts(checkpoint, tmp_path):
+    from crl.evaluate import main as evaluate_main
+
+    out = export_policy(checkpoint, "onnx", tmp_path / "p.onnx", sample=True)
+    assert evaluate_main([f"ckpt={out}", f"out={tmp_path / 'eval'}", "eval.num_goals=2"]) == 0
+    report = json.loads((tmp_path / "eval/eval.json").read_text())
+    assert report["num_goals"] == 2
