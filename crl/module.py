@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from crl.augment import maybe_random_crop
-from crl.config import CriticObjective
+from crl.config import CriticObjective, from_container
 from crl.losses import actor_loss, contrastive_metrics, mc_critic_loss, td_critic_loss, td_importance_weight
 from crl.networks import build_networks, to_float_image
 
@@ -50,8 +50,6 @@ class StableCRL(L.LightningModule):
         super().__init__()
         self.save_hyperparameters()  # plain containers only: checkpoints load with weights_only=True
         self.automatic_optimization = False
-        from crl.config import from_container
-
         self.cfg = from_container(config)
         self.algo = self.cfg.algo
         self.actor, self.critic = build_networks(self.algo, tuple(image_shape), action_dim)
