@@ -142,10 +142,11 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.get("out", "eval"))
         if (out / "eval.json").exists():
             raise ConfigError(f"out: {out / 'eval.json'} already exists; choose another out=<dir>")
-        policy = load_policy(args["ckpt"], device=args.get("device", "cpu"))
+        # sampling: the command line's choice, else the policy's own (checkpoint config or export option)
+        asked = [v.lower() in ("true", "1", "yes") for k, v in dotted if k == "eval.sample_actions"]
+        policy = load_policy(args["ckpt"], device=args.get("device", "cpu"), sample=asked[-1] if asked else None)
         cfg = apply_overrides(from_container(policy.config), dotted)
-        if policy.sample != cfg.eval.sample_actions and any(k == "eval.sample_actions" for k, _ in dotted):
-            policy = load_policy(args["ckpt"], device=args.get("device", "cpu"), sample=cfg.eval.sample_actions)
+        cfg.eval.sample_actions = policy.sample  # recorded in eval.json as what actually ran
         report = evaluate(policy, cfg.task, cfg.eval)
     except (ConfigError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -76,8 +76,8 @@ def export_policy(ckpt: str | Path, fmt: str, out: str | Path, sample: bool = Fa
     for existing in (out, meta_out):
         if existing.exists() and not overwrite:
             raise FileExistsError(f"{existing}: already exists; refusing to overwrite (pass overwrite=true)")
-    policy = Policy.from_checkpoint(ckpt, "cpu", sample=sample)
-    hparams, state = load_checkpoint(ckpt)
+    checkpoint = load_checkpoint(ckpt)
+    policy = Policy.from_checkpoint_dict(checkpoint, ckpt, "cpu", sample=sample)
     head = policy.head.eval()
     graph = (_SampledGraph if sample else _MeanGraph)(head).eval()
     inputs = _example_inputs(policy, 2, sample)
@@ -89,12 +89,12 @@ def export_policy(ckpt: str | Path, fmt: str, out: str | Path, sample: bool = Fa
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
-    meta = artifact_metadata(fmt, sample, policy, hparams, state, ckpt)
+    meta = artifact_metadata(fmt, sample, policy, checkpoint, ckpt)
     meta_out.write_text(json.dumps(meta, indent=2))
     return out
 
 
-def artifact_metadata(fmt: str, sample: bool, policy: Policy, hparams: dict, state: dict, ckpt) -> dict[str, Any]:
+def artifact_metadata(fmt: str, sample: bool, policy: Policy, checkpoint: dict, ckpt: str | Path) -> dict[str, Any]:
     head = policy.head
     normalised = not (torch.all(head.action_mean == 0) and torch.all(head.action_std == 1))
     return {
@@ -113,9 +113,9 @@ def artifact_metadata(fmt: str, sample: bool, policy: Policy, hparams: dict, sta
                                  if normalised else None),
         "sample": sample,
         "policy_std": head.std,
-        "training_step": int(torch.load(ckpt, map_location="cpu", weights_only=True).get("global_step", -1)),
+        "training_step": int(checkpoint.get("global_step", -1)),
         "source_checkpoint": str(Path(ckpt).resolve()),
-        "config": hparams["config"],
+        "config": checkpoint["hyper_parameters"]["config"],
     }
 
 

@@ -119,10 +119,16 @@ class Policy(BasePolicy):
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", sample: bool | None = None,
                         seed: int = 0) -> Policy:
+        return cls.from_checkpoint_dict(load_checkpoint(path, device), path, device, sample, seed)
+
+    @classmethod
+    def from_checkpoint_dict(cls, ckpt: dict, path: str | Path, device: str | torch.device = "cpu",
+                             sample: bool | None = None, seed: int = 0) -> Policy:
+        """From an already loaded and validated checkpoint (`load_checkpoint`); `path` names it in errors."""
         from crl.config import from_container
         from crl.networks import build_networks
 
-        hparams, state = load_checkpoint(path, device)
+        hparams, state = ckpt["hyper_parameters"], ckpt["state_dict"]
         cfg = from_container(hparams["config"])
         actor, _ = build_networks(cfg.algo, tuple(hparams["image_shape"]), hparams["action_dim"])
         prefix = "actor."
@@ -144,7 +150,7 @@ class TorchScriptPolicy(BasePolicy):
             self.program = torch.jit.load(str(path), map_location=device)
         self.device = device
         self.takes_noise = meta["sample"]
-        super().__init__(meta["image_size"], meta["action_dim"], sample and meta["sample"], seed, meta["config"])
+        super().__init__(meta["image_size"], meta["action_dim"], sample, seed, meta["config"])
 
     @torch.no_grad()
     def _run(self, obs, goal, noise):
@@ -162,7 +168,7 @@ class OnnxPolicy(BasePolicy):
             raise CheckpointError(f"{path}: ONNX policies need onnxruntime (pip install 'stable-crl[onnx]')") from exc
         self.session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
         self.input_names = [i.name for i in self.session.get_inputs()]
-        super().__init__(meta["image_size"], meta["action_dim"], sample and meta["sample"], seed, meta["config"])
+        super().__init__(meta["image_size"], meta["action_dim"], sample, seed, meta["config"])
 
     def _run(self, obs, goal, noise):
         feeds = dict(zip(self.input_names, (obs, goal, noise), strict=False))
@@ -178,6 +184,8 @@ def load_policy(path: str | Path, device: str = "cpu", sample: bool | None = Non
     if path.suffix == ".ckpt":
         return Policy.from_checkpoint(path, device, sample, seed)
     meta = read_artifact_metadata(path)
+    if sample and not meta["sample"]:
+        raise CheckpointError(f"{path}: exported for mean actions; re-export with sample=true to sample")
     use_sample = meta["sample"] if sample is None else sample
     if meta["format"] == "torchscript":
         return TorchScriptPolicy(path, meta, device, use_sample, seed)
@@ -203,8 +211,9 @@ def read_artifact_metadata(path: Path) -> dict[str, Any]:
     return meta
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[dict, dict]:
-    """(hyper_parameters, state_dict) of a crl checkpoint, refusing anything else with a clear error."""
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict:
+    """A crl checkpoint (`hyper_parameters`, `state_dict`, `global_step`, ...), refusing anything else with a
+    clear error."""
     path = Path(path).expanduser()
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
@@ -215,4 +224,4 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     hparams = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
     if not isinstance(hparams, dict) or hparams.get("kind") != CHECKPOINT_KIND or "state_dict" not in ckpt:
         raise CheckpointError(f"{path}: not a {CHECKPOINT_KIND} checkpoint (field 'hyper_parameters.kind' missing)")
-    return hparams, ckpt["state_dict"]
+    return ckpt

@@ -152,3 +152,13 @@ def test_evaluate_accepts_exported_artifacts(checkpoint, tmp_path):
     assert evaluate_main([f"ckpt={out}", f"out={tmp_path / 'eval'}", "eval.num_goals=2"]) == 0
     report = json.loads((tmp_path / "eval/eval.json").read_text())
     assert report["num_goals"] == 2
+
+
+def test_sampling_from_a_mean_only_artifact_is_refused(checkpoint, tmp_path, capsys):
+    from crl.evaluate import main as evaluate_main
+
+    out = export_policy(checkpoint, "torchscript", tmp_path / "p.pt")
+    with pytest.raises(CheckpointError, match="re-export with sample=true"):
+        load_policy(out, sample=True)
+    assert evaluate_main([f"ckpt={out}", "eval.sample_actions=true", f"out={tmp_path / 'e'}"]) == 2
+    assert "re-export with sample=true" in capsys.readouterr().err
