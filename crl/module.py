@@ -63,8 +63,10 @@ class StableCRL(L.LightningModule):
 
     # ----------------------------------------------------------------------------------------------- randomness
     def _generator(self, stream: int, index: int) -> torch.Generator:
-        """Augmentation and action noise of a step depend only on (seed, stream, step): resumes are exact."""
-        seed = int(np.random.SeedSequence([self.cfg.seed, stream, index]).generate_state(1, np.uint64)[0] >> 1)
+        """Augmentation and action noise of a step depend only on (seed, stream, rank, step): resumes are exact,
+        and each process of a multi-GPU run draws its own."""
+        entropy = [self.cfg.seed, stream, self.global_rank, index]
+        seed = int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> 1)
         return torch.Generator(device=self.device).manual_seed(seed)
 
     # ---------------------------------------------------------------------------------------------- objectives

@@ -8,9 +8,9 @@ from crl.data.datamodule import BatchStream, GoalDataModule
 from crl.data.format import open_dataset
 
 
-def stream(path, start=0, num=6, seed=0):
+def stream(path, start=0, num=6, seed=0, rank=0):
     ds = open_dataset(path)
-    return BatchStream(path, np.arange(ds.num_episodes), 8, "geometric", 0.99, seed, 0, start, num)
+    return BatchStream(path, np.arange(ds.num_episodes), 8, "geometric", 0.99, seed, 0, start, num, rank)
 
 
 def test_batches_are_uint8_images_and_float_actions(reach_dataset):
@@ -28,6 +28,8 @@ def test_batch_depends_only_on_seed_and_step(reach_dataset):
             assert torch.equal(a[key], b[key])
     other_seed = next(iter(stream(reach_dataset, seed=1)))
     assert not torch.equal(other_seed["observation"], full[0]["observation"])
+    other_rank = next(iter(stream(reach_dataset, rank=1)))  # each GPU of a multi-GPU run samples its own
+    assert not torch.equal(other_rank["observation"], full[0]["observation"])
 
 
 def test_worker_processes_keep_the_batch_order(reach_dataset):

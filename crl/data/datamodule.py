@@ -40,13 +40,16 @@ def action_statistics(dataset: EpisodeDataset, episodes: np.ndarray) -> dict[str
 
 
 class BatchStream(IterableDataset):
-    """Endless stream of whole batches; batch for `step` comes from rng([seed, stream, step])."""
+    """Endless stream of whole batches; batch for `step` comes from rng([seed, stream, rank, step]).
+
+    `rank` is the distributed process index, so each GPU of a multi-GPU run draws its own batches.
+    """
 
     def __init__(self, path: Path, episodes: np.ndarray, batch_size: int, goal_sampling: str, discount: float,
-                 seed: int, stream: int, start_step: int = 0, num_steps: int | None = None):
+                 seed: int, stream: int, start_step: int = 0, num_steps: int | None = None, rank: int = 0):
         self.path, self.episodes, self.batch_size = path, episodes, batch_size
         self.goal_sampling, self.discount, self.seed, self.stream = goal_sampling, discount, seed, stream
-        self.start_step, self.num_steps = start_step, num_steps
+        self.start_step, self.num_steps, self.rank = start_step, num_steps, rank
         self._dataset: EpisodeDataset | None = None
         self._sampler: TransitionSampler | None = None
 
@@ -60,7 +63,7 @@ class BatchStream(IterableDataset):
 
     def batch(self, step: int) -> dict[str, torch.Tensor]:
         dataset, sampler = self._open()
-        rng = np.random.default_rng([self.seed, self.stream, step])
+        rng = np.random.default_rng([self.seed, self.stream, self.rank, step])
         return gather_batch(dataset, sampler.sample(rng, self.batch_size))
 
     def __iter__(self):
@@ -99,8 +102,9 @@ class GoalDataModule(L.LightningDataModule):
         return self.dataset.action_dim
 
     def _stream(self, episodes: np.ndarray, stream: int, start: int, num: int | None) -> BatchStream:
+        rank = self.trainer.global_rank if self.trainer is not None else 0
         return BatchStream(self.path, episodes, self.batch_size, self.goal_sampling, self.goal_discount,
-                           self.seed, stream, start, num)
+                           self.seed, stream, start, num, rank)
 
     def train_dataloader(self) -> DataLoader:
         # Lightning restores a checkpoint's step before it asks for this loader, so a resumed run starts
