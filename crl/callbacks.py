@@ -14,11 +14,11 @@ from crl.policy import Policy
 
 class GoalEvaluation(L.Callback):
     """Every `eval.every` steps (if > 0) and at the end of training: success rate on the evaluation goals,
-    logged as `eval/success_rate`; the final evaluation also writes eval.json and rollout videos."""
+    logged as `eval/success_rate`; the final evaluation also writes eval.json and rollout videos. Only the
+    first process of a multi-GPU run evaluates."""
 
     def __init__(self, cfg: DictConfig, run_dir: Path):
         self.cfg, self.run_dir = cfg, run_dir
-        self.last_step = -1
 
     def _policy(self, module) -> Policy:
         return Policy.from_module(module, sample=self.cfg.eval.sample_actions, seed=self.cfg.eval.seed)
@@ -32,18 +32,17 @@ class GoalEvaluation(L.Callback):
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         every, step = self.cfg.eval.every, trainer.global_step
-        if every and step % every == 0 and step < trainer.max_steps:
+        if trainer.is_global_zero and every and step % every == 0 and step < trainer.max_steps:
             report = evaluate(self._policy(pl_module), self.cfg.task, self.cfg.eval, random_baseline=False)
             report.pop("_videos")
             self._log(trainer, report)
 
     def on_train_end(self, trainer, pl_module) -> None:
-        if trainer.global_step == self.last_step:
+        if not trainer.is_global_zero:
             return
         report = evaluate(self._policy(pl_module), self.cfg.task, self.cfg.eval)
         self._log(trainer, report)
         write_report(report, self.run_dir, step=trainer.global_step)
-        self.last_step = trainer.global_step
 
 
 class StepProgressBar(RichProgressBar):

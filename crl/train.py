@@ -93,6 +93,8 @@ def train(cfg: DictConfig) -> Path:
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
     # the last step need not fall on a validation step: make last.ckpt the final state
     trainer.save_checkpoint(ckpt_dir / "last.ckpt", weights_only=False)
+    if not trainer.is_global_zero:
+        return run_dir
     learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png",
                    title=f"{cfg.experiment}: {cfg.algo.name} on {cfg.task.name}, seed {cfg.seed}")
     _print_summary(run_dir, time.time() - start)
@@ -115,23 +117,14 @@ def main(argv: list[str] | None = None) -> int:
     if any(a in ("-h", "--help") for a in argv):
         print(help_text())
         return 0
-    try:
-        cfg = load_config(argv)
-        train(cfg)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (FileNotFoundError, FileExistsError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except ValueError as exc:  # DatasetError and CheckpointError are ValueErrors with one-line messages
-        from crl.data.format import DatasetError
-        from crl.policy import CheckpointError
+    from crl.data.format import DatasetError
+    from crl.policy import CheckpointError
 
-        if isinstance(exc, DatasetError | CheckpointError):
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        raise
+    try:
+        train(load_config(argv))
+    except (ConfigError, DatasetError, CheckpointError, FileNotFoundError, FileExistsError) as exc:
+        print(f"error: {exc}", file=sys.stderr)  # one line naming the key or file, exit 2
+        return 2
     return 0
 
 
