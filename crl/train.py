@@ -108,8 +108,9 @@ def _print_summary(run_dir: Path, seconds: float) -> None:
     line = f"success rate {report['success_rate']:.2f} on {report['num_goals']} goals"
     if "random_policy" in report:
         line += f" (random policy: {report['random_policy']['success_rate']:.2f})"
-    print(f"\n{line}; {seconds / 60:.1f} min\nresults in {run_dir}/ : config.yaml, checkpoints/, metrics.csv, "
-          f"tensorboard/, eval.json, learning_curve.png, videos/")
+    entries = [p for p in sorted(run_dir.iterdir()) if p.name != "hparams.yaml"]
+    listed = ", ".join(p.name + ("/" if p.is_dir() else "") for p in entries)
+    print(f"\n{line}; {seconds / 60:.1f} min\nresults in {run_dir}/ : {listed}")
 
 
 def main(argv: list[str] | None = None) -> int:
