@@ -1,6 +1,6 @@
 # The embedded default: `python -m crl.train` with no arguments. Sized for 2 CPU cores (<= 20 minutes with
 # data collection and evaluation; measured in docs/results.md). Narrower MLPs and a smaller batch than the paper.
-# fp32, as the authors trained: under bf16-mixed (1.45x faster here) the critic's logits stayed equal for every
+# fp32, as the authors trained: under bf16-mixed (1.5x faster here) the critic's logits stayed equal for every
 # pair, even with the Monte-Carlo objective that separates them in fp32 (docs/results.md, note 3).
 defaults:
   algo: stable_crl

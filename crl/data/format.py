@@ -30,7 +30,6 @@ import numpy as np
 SCHEMA_VERSION = 1
 FORMAT_NAME = "crl-episodes"
 META_FILE = "meta.json"
-# field -> (dtype, trailing shape from meta: a key of meta or a fixed shape)
 FRAME_FIELDS = ("image", "state", "action")
 DTYPES = {"image": np.uint8, "state": np.float32, "action": np.float32, "episode_bounds": np.int64}
 _HEADER_BYTES = 256  # reserved .npy header, filled in when the final shape is known
