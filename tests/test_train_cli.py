@@ -144,3 +144,16 @@ def test_evaluate_cli_errors(tmp_path, capsys):
     assert "not a stable_crl checkpoint" in capsys.readouterr().err
     assert evaluate_main([f"ckpt={other}", "eval.num_goalz=3"]) == 2
     assert "unknown key 'eval.num_goalz'" in capsys.readouterr().err
+
+
+def test_real_entry_point_in_a_subprocess(smoke_args, tmp_path):
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "crl.train", *smoke_args, "trainer.max_steps=3", "logger=none"],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "success rate" in result.stdout and (tmp_path / "run/eval.json").is_file()
+    bad = subprocess.run([sys.executable, "-m", "crl.train", "algo=nope"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+        "error: unknown algo 'nope'; choose one of: mc_crl, prior_crl, stable_crl"]
