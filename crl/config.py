@@ -149,6 +149,11 @@ class ConfigError(ValueError):
 
 
 def conf_dir() -> Path:
+    """`conf/` of a source checkout when crl runs from one (the files a user edits), else the copy installed
+    with the package as `crl.conf`."""
+    source = Path(__file__).resolve().parent.parent / "conf"
+    if (source / "experiment").is_dir():
+        return source
     return Path(str(resources.files("crl.conf")))
 
 
