@@ -54,13 +54,6 @@ def latency(path: str, repeats: int = 500, warmup: int = 20) -> dict[str, float]
 
 
 def main(argv: list[str] | None = None) -> int:
-    import lightning as L
-    import torch
-
-    from crl.config import ConfigError, load_config, to_container
-    from crl.data.datamodule import GoalDataModule
-    from crl.module import StableCRL
-
     argv = sys.argv[1:] if argv is None else argv
     steps, warmup, action_dim, repeats, artifact = 30, 5, 2, 500, None
     rest = []
@@ -83,6 +76,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{artifact}: batch-1 select_action median {result['median_ms']:.3f} ms, p90 {result['p90_ms']:.3f} ms "
               f"(mean {result['mean_ms']:.3f} ms, {result['repeats']} calls, {result['threads']} torch threads)")
         return 0
+    import lightning as L
+    import torch
+
+    from crl.config import ConfigError, load_config
+    from crl.data.datamodule import GoalDataModule
+    from crl.module import StableCRL
+
     try:
         cfg = load_config(rest)
     except ConfigError as exc:
@@ -106,9 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         path = synthetic_dataset(Path(tmp) / "data", cfg.task.image_size, action_dim)
         d = cfg.data
-        dm = GoalDataModule(path, d.batch_size, d.goal_sampling.value, d.goal_discount, 0.0, 0, d.num_workers,
-                            cfg.seed)
-        module = StableCRL(to_container(cfg), dm.image_shape, dm.action_dim, [-1.0] * action_dim, [1.0] * action_dim)
+        dm = GoalDataModule.from_config(path, d, cfg.seed, val_fraction=0.0, val_batches=0)
+        module = StableCRL.for_data(cfg, dm)
         timer = Timer()
         trainer = L.Trainer(max_steps=warmup + steps, accelerator=cfg.trainer.accelerator, devices=1,
                             precision=cfg.trainer.precision, logger=False, callbacks=[timer],

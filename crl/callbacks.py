@@ -8,7 +8,7 @@ import lightning as L
 from lightning.pytorch.callbacks import RichProgressBar
 from omegaconf import DictConfig
 
-from crl.evaluate import evaluate, write_report
+from crl.evaluate import evaluate, make_eval_envs, write_report
 from crl.policy import Policy
 
 
@@ -19,6 +19,17 @@ class GoalEvaluation(L.Callback):
 
     def __init__(self, cfg: DictConfig, run_dir: Path):
         self.cfg, self.run_dir = cfg, run_dir
+        self._envs: list | None = None  # made at the first evaluation, reused until training ends
+
+    def _evaluate(self, module, random_baseline: bool | None = None) -> dict:
+        if self._envs is None:
+            self._envs = make_eval_envs(self.cfg.task, self.cfg.eval)
+        return evaluate(self._policy(module), self.cfg.task, self.cfg.eval, random_baseline, envs=self._envs)
+
+    def teardown(self, trainer, pl_module, stage: str) -> None:
+        for env in self._envs or []:
+            env.close()
+        self._envs = None
 
     def _policy(self, module) -> Policy:
         return Policy.from_module(module, sample=self.cfg.eval.sample_actions, seed=self.cfg.eval.seed)
@@ -33,14 +44,14 @@ class GoalEvaluation(L.Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         every, step = self.cfg.eval.every, trainer.global_step
         if trainer.is_global_zero and every and step % every == 0 and step < trainer.max_steps:
-            report = evaluate(self._policy(pl_module), self.cfg.task, self.cfg.eval, random_baseline=False)
+            report = self._evaluate(pl_module, random_baseline=False)
             report.pop("_videos")
             self._log(trainer, report)
 
     def on_train_end(self, trainer, pl_module) -> None:
         if not trainer.is_global_zero:
             return
-        report = evaluate(self._policy(pl_module), self.cfg.task, self.cfg.eval)
+        report = self._evaluate(pl_module)
         self._log(trainer, report)
         write_report(report, self.run_dir, step=trainer.global_step)
 

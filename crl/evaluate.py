@@ -80,13 +80,24 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
     return EvalResult(success, distance, videos)
 
 
+def num_eval_goals(task_cfg: DictConfig, eval_cfg: DictConfig) -> int:
+    return min(eval_cfg.num_goals or task_cfg.num_eval_goals, task_cfg.num_eval_goals)
+
+
+def make_eval_envs(task_cfg: DictConfig, eval_cfg: DictConfig) -> list:
+    """The environments stepped in lockstep by `rollout` (one offscreen renderer each)."""
+    task = load_task(task_cfg)
+    return [task.make_env(task_cfg) for _ in range(min(eval_cfg.batch_envs, num_eval_goals(task_cfg, eval_cfg)))]
+
+
 def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_baseline: bool | None = None,
              envs: list | None = None) -> dict[str, Any]:
-    """Success of `policy` (and optionally of a random policy) on the task's evaluation goals."""
-    task = load_task(task_cfg)
-    num_goals = min(eval_cfg.num_goals or task_cfg.num_eval_goals, task_cfg.num_eval_goals)
+    """Success of `policy` (and optionally of a random policy) on the task's evaluation goals.
+
+    `envs` from `make_eval_envs` can be reused across calls; otherwise they are made and closed here."""
+    num_goals = num_eval_goals(task_cfg, eval_cfg)
     own_envs = envs is None
-    envs = envs or [task.make_env(task_cfg) for _ in range(min(eval_cfg.batch_envs, num_goals))]
+    envs = envs or make_eval_envs(task_cfg, eval_cfg)
     try:
         goals = list(range(num_goals))
         result = rollout(policy, envs, goals, eval_cfg.seed, record=set(range(min(eval_cfg.videos, num_goals))))

@@ -61,6 +61,15 @@ class StableCRL(L.LightningModule):
         if self.td:
             self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
 
+    @classmethod
+    def for_data(cls, cfg, datamodule) -> StableCRL:
+        """A module sized for `datamodule`'s images and actions, with its action space and statistics."""
+        from crl.config import to_container
+
+        space = datamodule.dataset.meta["action_space"]
+        return cls(config=to_container(cfg), image_shape=datamodule.image_shape, action_dim=datamodule.action_dim,
+                   action_low=space["low"], action_high=space["high"], action_stats=datamodule.action_stats)
+
     # ----------------------------------------------------------------------------------------------- randomness
     def _generator(self, stream: int, index: int) -> torch.Generator:
         """Augmentation and action noise of a step depend only on (seed, stream, rank, step): resumes are exact,

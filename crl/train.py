@@ -13,7 +13,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from crl.config import ConfigError, help_text, load_config, to_container, to_yaml
+from crl.config import ConfigError, help_text, load_config, to_yaml
 
 CHECKPOINT_MONITOR = "val/critic/loss"
 
@@ -65,15 +65,10 @@ def train(cfg: DictConfig) -> Path:
     _quiet_lightning()
     start = time.time()
     data_path = ensure_dataset(cfg)
-    d = cfg.data
-    datamodule = GoalDataModule(data_path, d.batch_size, d.goal_sampling.value, d.goal_discount, d.val_fraction,
-                                d.val_batches, d.num_workers, cfg.seed, d.normalize_actions)
+    datamodule = GoalDataModule.from_config(data_path, cfg.data, cfg.seed)
     run_dir = prepare_run_dir(cfg)  # after the dataset is known good: a bad dataset writes nothing
     L.seed_everything(cfg.seed, workers=True, verbose=False)
-    space = datamodule.dataset.meta["action_space"]
-    module = StableCRL(config=to_container(cfg), image_shape=datamodule.image_shape,
-                       action_dim=datamodule.action_dim, action_low=space["low"], action_high=space["high"],
-                       action_stats=datamodule.action_stats)
+    module = StableCRL.for_data(cfg, datamodule)
     ckpt_dir = run_dir / "checkpoints"
     callbacks = [
         ModelCheckpoint(dirpath=ckpt_dir, filename="best-step{step}", monitor=CHECKPOINT_MONITOR, mode="min",
@@ -86,7 +81,7 @@ def train(cfg: DictConfig) -> Path:
     trainer = L.Trainer(
         max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, precision=t.precision,
         logger=make_loggers(cfg, run_dir), callbacks=callbacks, default_root_dir=run_dir,
-        val_check_interval=t.val_every, check_val_every_n_epoch=None, limit_val_batches=d.val_batches,
+        val_check_interval=t.val_every, check_val_every_n_epoch=None, limit_val_batches=cfg.data.val_batches,
         log_every_n_steps=t.log_every, num_sanity_val_steps=0, enable_progress_bar=t.progress_bar,
         enable_model_summary=False,
     )

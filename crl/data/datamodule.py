@@ -93,6 +93,15 @@ class GoalDataModule(L.LightningDataModule):
         self.train_episodes, self.val_episodes = split_episodes(self.dataset.num_episodes, val_fraction, seed)
         self.action_stats = action_statistics(self.dataset, self.train_episodes) if normalize_actions else None
 
+    @classmethod
+    def from_config(cls, path: str | Path, data_cfg, seed: int, **overrides) -> GoalDataModule:
+        """From a `DataConfig`; keyword overrides replace single settings (the benchmark turns validation off)."""
+        kwargs = dict(batch_size=data_cfg.batch_size, goal_sampling=data_cfg.goal_sampling.value,
+                      goal_discount=data_cfg.goal_discount, val_fraction=data_cfg.val_fraction,
+                      val_batches=data_cfg.val_batches, num_workers=data_cfg.num_workers,
+                      normalize_actions=data_cfg.normalize_actions)
+        return cls(path, seed=seed, **(kwargs | overrides))
+
     @property
     def image_shape(self) -> tuple[int, int, int]:
         return self.dataset.image_shape
