@@ -55,10 +55,9 @@ def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, poli
                     episodes: int, episode_length: int, seed: int, workers: int, collection: dict,
                     overwrite: bool = False, progress: bool = True) -> Path:
     """Roll out `episodes` scripted episodes with `workers` processes and write them as one dataset."""
-    probe = env_factory()
-    obs, _ = probe.reset(seed=0)
-    space = probe.action_space
-    state_dim, image_size = obs["state"].shape[0], obs["image"].shape[:2]
+    probe = env_factory()  # the spaces name the dataset's shapes and action bounds
+    space, observations = probe.action_space, probe.observation_space
+    state_dim, image_size = observations["state"].shape[0], observations["image"].shape[:2]
     probe.close()
     # seeds from a SeedSequence: independent streams per episode, reproducible from `seed`
     seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(episodes)]
