@@ -76,7 +76,9 @@ class AlgoConfig:
 @dataclass
 class CollectConfig:
     episodes: int = doc(400, "scripted episodes to collect when the dataset is missing")
-    episode_length: int = doc(50, "frames per collected episode")
+    transitions: int | None = doc(None, "collect episodes until this many transitions instead (overrides episodes)")
+    episode_length: int = doc(50, "frames per collected episode (the minimum if episode_length_max is set)")
+    episode_length_max: int | None = doc(None, "episode lengths uniform in [episode_length, this]; null = fixed")
     action_noise: float = doc(0.1, "std of the Gaussian noise added to the scripted actions")
     seed: int = doc(0, "seed of the scripted collection")
     workers: int = doc(2, "processes used for collection")

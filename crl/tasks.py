@@ -9,6 +9,10 @@ provides two functions, and `load_task` imports it at run time:
         step(action) returns info["success"] (judged on state); the action space is a gymnasium Box.
     collect(task_cfg, out, overwrite=False) -> Path
         writes the task's scripted offline dataset to `out` in the crl.data format.
+
+and optionally `collection_settings(task_cfg) -> dict`: everything the collected data depend on (tasks that
+return the same settings share one cached dataset); without it, the task's name, image size, collect and
+options settings are used.
 """
 
 from __future__ import annotations
@@ -40,6 +44,10 @@ def load_task(task_cfg: DictConfig) -> ModuleType:
 
 def collection_key(task_cfg: DictConfig) -> str:
     """A short hash of every setting that changes the collected data, naming its cache folder."""
+    module = load_task(task_cfg)
+    if callable(getattr(module, "collection_settings", None)):
+        settings = module.collection_settings(task_cfg)
+        return hashlib.sha1(json.dumps({"module": task_cfg.module, **settings}, sort_keys=True).encode()).hexdigest()[:10]
     settings: dict[str, Any] = {
         "name": task_cfg.name,
         "module": task_cfg.module,
@@ -54,7 +62,10 @@ def collection_key(task_cfg: DictConfig) -> str:
 def dataset_path(cfg: DictConfig) -> Path:
     if cfg.data.path:
         return Path(cfg.data.path).expanduser()
-    return Path(cfg.data.cache_dir).expanduser() / f"{cfg.task.name}-{collection_key(cfg.task)}"
+    module = load_task(cfg.task)
+    stem = (module.collection_settings(cfg.task).get("dataset", cfg.task.name)
+            if callable(getattr(module, "collection_settings", None)) else cfg.task.name)
+    return Path(cfg.data.cache_dir).expanduser() / f"{stem}-{collection_key(cfg.task)}"
 
 
 def ensure_dataset(cfg: DictConfig, log=print) -> Path:

@@ -9,12 +9,17 @@ from typing import Any
 # offscreen rendering on the CPU through EGL; must be set before any task module imports mujoco
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-TASKS = {"reach": "tasks.reach"}
+TABLETOP = ("drawer", "pick_place_table", "pick_place_drawer", "push_block_open_drawer", "push_block_close_drawer")
+ROBOSUITE = ("robosuite_lift", "robosuite_door", "robosuite_stack")
+# task name -> module implementing it (the crl.tasks protocol)
+TASKS = {"reach": "tasks.reach", **{t: "tasks.tabletop" for t in TABLETOP}, **{t: "tasks.robosuite" for t in ROBOSUITE}}
 
 
 def make(name: str, obs: str = "image", image_size: int = 48, **kwargs: Any):
-    """A task's Gymnasium environment: `tasks.make("reach", obs="image", image_size=48)`."""
+    """A task's Gymnasium environment: `tasks.make("drawer", obs="image", image_size=48)`."""
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(sorted(TASKS))}")
     module = importlib.import_module(TASKS[name])
-    return module.make_env_from_kwargs(obs=obs, image_size=image_size, **kwargs)
+    if TASKS[name] == "tasks.reach":
+        return module.make_env_from_kwargs(obs=obs, image_size=image_size, **kwargs)
+    return module.make_env_from_kwargs(name, obs=obs, image_size=image_size, **kwargs)

@@ -1,13 +1,15 @@
 """Scripted offline data collection shared by every task: parallel rollouts, one atomic dataset write.
 
 A task supplies an environment factory and a scripted policy with `reset(env, rng)` and
-`select_action(obs, env, rng)`; episodes are seeded by their index, so the data do not depend on the number of
-worker processes.
+`select_action(obs, env, rng)` (and optionally `episode_info()`, a dict of labels such as the primitives it ran,
+summarised into the dataset's metadata). Episodes are seeded by their index and their lengths are drawn up front,
+so the data do not depend on the number of worker processes.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -35,8 +37,9 @@ def rollout_episode(env: Any, policy: Any, length: int, seed: int) -> dict[str, 
         actions.append(action)
         if t + 1 < length:  # the last frame's action is recorded but its outcome is not needed
             obs, *_ = env.step(action)
+    info = policy.episode_info() if hasattr(policy, "episode_info") else {}
     return {"image": np.stack(images), "state": np.stack(states).astype(np.float32),
-            "action": np.stack(actions).astype(np.float32)}
+            "action": np.stack(actions).astype(np.float32), "info": info}
 
 
 _worker: dict[str, Any] = {}
@@ -46,30 +49,49 @@ def _init_worker(env_factory: EnvFactory, policy_factory: PolicyFactory) -> None
     _worker["env"], _worker["policy"] = env_factory(), policy_factory()
 
 
-def _run_chunk(args: tuple[list[int], int]) -> list[dict[str, np.ndarray]]:
-    seeds, length = args
-    return [rollout_episode(_worker["env"], _worker["policy"], length, s) for s in seeds]
+def _run_chunk(jobs: list[tuple[int, int]]) -> list[dict[str, np.ndarray]]:
+    return [rollout_episode(_worker["env"], _worker["policy"], length, seed) for seed, length in jobs]
+
+
+def episode_plan(seed: int, episode_length: int | tuple[int, int], episodes: int | None = None,
+                 transitions: int | None = None) -> list[tuple[int, int]]:
+    """(seed, length) of every episode: `episodes` of them, or as many as give >= `transitions` transitions
+    (an episode of L frames holds L - 1). Lengths are fixed or uniform in [lo, hi]."""
+    if (episodes is None) == (transitions is None):
+        raise ValueError("give exactly one of episodes and transitions")
+    lo, hi = (episode_length, episode_length) if isinstance(episode_length, int) else episode_length
+    if not 2 <= lo <= hi:
+        raise ValueError(f"episode_length: expected 2 <= min <= max, got {episode_length}")
+    root, rng = np.random.SeedSequence(seed), np.random.default_rng([seed, 1])
+    plan: list[tuple[int, int]] = []
+    while (len(plan) < episodes) if episodes is not None else (sum(n - 1 for _, n in plan) < transitions):
+        plan.append((0, int(rng.integers(lo, hi + 1))))
+    seeds = [int(s.generate_state(1)[0]) for s in root.spawn(len(plan))]
+    return [(s, n) for s, (_, n) in zip(seeds, plan)]
 
 
 def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, policy_factory: PolicyFactory,
-                    episodes: int, episode_length: int, seed: int, workers: int, collection: dict,
+                    episode_length: int | tuple[int, int], seed: int, workers: int, collection: dict,
+                    episodes: int | None = None, transitions: int | None = None,
                     overwrite: bool = False, progress: bool = True) -> Path:
-    """Roll out `episodes` scripted episodes with `workers` processes and write them as one dataset."""
+    """Roll out scripted episodes (`episodes` of them, or enough for `transitions`) with `workers` processes and
+    write them as one dataset."""
     probe = env_factory()  # the spaces name the dataset's shapes and action bounds
     space, observations = probe.action_space, probe.observation_space
     state_dim, image_size = observations["state"].shape[0], observations["image"].shape[:2]
     probe.close()
     # seeds from a SeedSequence: independent streams per episode, reproducible from `seed`
-    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(episodes)]
-    chunk = max(1, min(25, episodes // max(1, 4 * workers)))
-    chunks = [(seeds[i:i + chunk], episode_length) for i in range(0, episodes, chunk)]
+    jobs = episode_plan(seed, episode_length, episodes, transitions)
+    chunk = max(1, min(25, len(jobs) // max(1, 4 * workers)))
+    chunks = [jobs[i:i + chunk] for i in range(0, len(jobs), chunk)]
+    labels: Counter = Counter()
     writer = DatasetWriter(out, task=task, image_size=tuple(image_size), state_dim=state_dim,
                            action_low=space.low, action_high=space.high, collection=collection, overwrite=overwrite)
     columns = (TextColumn("collecting {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
                TimeRemainingColumn())
     try:
         with Progress(*columns, disable=not progress, transient=True) as bar:
-            job = bar.add_task("collect", total=episodes, name=task)
+            job = bar.add_task("collect", total=len(jobs), name=task)
             if workers <= 1:
                 _init_worker(env_factory, policy_factory)
                 results = map(_run_chunk, chunks)
@@ -80,6 +102,8 @@ def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, poli
                 results = pool.map(_run_chunk, chunks)
             for episode_chunk in results:
                 for episode in episode_chunk:
+                    for key, value in episode.pop("info").items():
+                        labels.update(f"{key}={v}" for v in np.atleast_1d(value))
                     writer.add_episode(**episode)
                 bar.advance(job, len(episode_chunk))
             if workers > 1:
@@ -91,4 +115,5 @@ def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, poli
         if "env" in _worker:
             _worker["env"].close()
         _worker.clear()
+    writer.meta["collection"]["episode_labels"] = dict(sorted(labels.items()))
     return writer.close()

@@ -118,6 +118,15 @@ def matrix_to_euler(rot: np.ndarray) -> np.ndarray:
     return np.array([0.0, pitch, np.arctan2(-rot[0, 1], rot[1, 1])])
 
 
+def _axis_angle_matrix(vec: np.ndarray) -> np.ndarray:
+    quat = np.empty(4)
+    angle = float(np.linalg.norm(vec))
+    mujoco.mju_axisAngle2Quat(quat, vec / angle if angle > 0 else np.array([1.0, 0, 0]), angle)
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, quat)
+    return mat.reshape(3, 3)
+
+
 def rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
     """World-frame axis-angle vector that rotates `current` onto `target`."""
     quat = np.empty(4)
@@ -142,8 +151,9 @@ class BridgeController:
     """Bridge-convention end-effector control of the arm in `model`/`data` (see the module docstring)."""
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, workspace: np.ndarray = BRIDGE_WORKSPACE,
-                 ik_iterations: int = 50, ik_damping: float = 1e-3):
+                 ik_iterations: int = 50, ik_damping: float = 1e-3, segments: int = 8, motion_fraction: float = 0.7):
         self.model, self.data = model, data
+        self.segments, self.motion_fraction = segments, motion_fraction
         self.workspace = np.asarray(workspace, float)
         self.ik_iterations, self.ik_damping = ik_iterations, ik_damping
         self.site = model.site("ee").id
@@ -196,10 +206,8 @@ class BridgeController:
         return err
 
     def apply(self, action: np.ndarray) -> np.ndarray:
-        """Execute one Bridge action: update the commanded target and the servo setpoints.
-
-        Returns the action actually executed (after clipping). Call `mj_step` afterwards for the control period.
-        """
+        """Update the commanded target from one Bridge action; returns the action actually executed (after
+        clipping to the step limits and the workspace). `step` applies it and runs the physics."""
         action = np.asarray(action, float)
         delta_pos = np.clip(action[:3], -MAX_TRANSLATION, MAX_TRANSLATION)
         delta_rot = np.clip(action[3:6], -MAX_ROTATION, MAX_ROTATION)
@@ -208,9 +216,33 @@ class BridgeController:
         pos = np.clip(previous + delta_pos, self.workspace[0], self.workspace[1])
         rot = euler_to_matrix(delta_rot) @ self.target.rot  # about world axes, at the end-effector position
         self.target, self.gripper = Pose(pos, rot), gripper
-        self.joint_target, _ = self.solve_ik(self.target, self.joint_target)
-        self._write_ctrl()
         return np.concatenate([pos - previous, delta_rot, [gripper]])
+
+    def step(self, action: np.ndarray, substeps: int) -> np.ndarray:
+        """Execute one Bridge action over `substeps` physics steps; returns the executed action.
+
+        The end effector follows the straight line (and the shortest rotation) from the previous target to the
+        new one: the servo setpoints are re-solved by IK at `segments` points along it. Jumping to the final
+        joint angles at once would let the joint servos trace a curve, swinging the fingers by up to a centimetre
+        into whatever is beside the path.
+        """
+        start = self.target
+        executed = self.apply(action)
+        end = self.target
+        turn = rotation_error(end.rot, start.rot)
+        moving = max(1, round(substeps * self.motion_fraction))  # the rest of the period lets the servos settle
+        segments = max(1, min(self.segments, moving))
+        done = 0
+        for k in range(1, segments + 1):
+            f = k / segments
+            rot = _axis_angle_matrix(f * turn) @ start.rot
+            self.joint_target, _ = self.solve_ik(Pose(start.pos + f * (end.pos - start.pos), rot), self.joint_target)
+            self._write_ctrl()
+            n = round(moving * f) - done
+            mujoco.mj_step(self.model, self.data, nstep=n)
+            done += n
+        mujoco.mj_step(self.model, self.data, nstep=substeps - done)
+        return executed
 
     def _write_ctrl(self) -> None:
         self.data.ctrl[self.arm_act] = self.joint_target

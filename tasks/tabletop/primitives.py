@@ -8,12 +8,13 @@ the multi-stage `Oracle` (all stages of a task, noise-free) are built.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 
-from tasks.tabletop.scene import (BLOCK_HALF, CUBE_HALF, CUBE_IN_HAND, DRAWER_FLOOR_Z, DRAWER_TRAVEL, TASK_WORKSPACE,
-                                  SceneState, handle_position)
+from tasks.tabletop.scene import (BLOCK_HALF, CUBE_HALF, CUBE_IN_HAND, DRAWER_FLOOR_Z, DRAWER_FRONT_Y, DRAWER_TRAVEL,
+                                  DRAWER_X, TASK_WORKSPACE, TRAY_DEPTH, SceneState, handle_position)
 
 CLEAR_Z = 0.14  # travel height: a held cube clears the drawer walls (0.075 m)
 GRASP_Z = CUBE_HALF + 0.011  # end effector when the finger pads straddle a cube resting on a surface
@@ -34,16 +35,18 @@ class Waypoint:
     timeout: int = 40  # give up on the waypoint after this many steps (something blocks the arm)
 
 
-class Primitive:
+class Primitive(ABC):
     """A named behaviour: waypoints from the scene state at its start, and a test of its sub-goal."""
 
     name = "primitive"
 
+    @abstractmethod
     def plan(self, state: SceneState) -> list[Waypoint]:
-        raise NotImplementedError  # every subclass defines its waypoints
+        """The end-effector waypoints, planned from the scene state at the primitive's start."""
 
+    @abstractmethod
     def achieved(self, start: SceneState, state: SceneState) -> bool:
-        raise NotImplementedError
+        """Whether the primitive's sub-goal holds in `state`, given the state it started from."""
 
 
 @dataclass
@@ -162,7 +165,12 @@ class CloseDrawer(Primitive):
 
 # ------------------------------------------------------------------------------------------------- execution
 class WaypointFollower:
-    """Proportional end-effector control towards the current waypoint, in normalised task actions."""
+    """Proportional end-effector control towards the current waypoint, in normalised task actions.
+
+    Bridge deltas add to the *commanded* pose, so the step is computed from the commanded position: computing it
+    from the measured one would add the servo's lag under contact (pushing, pulling) to the command at every step
+    and overshoot. A waypoint counts as reached when the commanded position is within its tolerance.
+    """
 
     def __init__(self, max_translation: float, max_yaw: float):
         self.max_translation, self.max_yaw = max_translation, max_yaw
@@ -176,17 +184,18 @@ class WaypointFollower:
     def done(self) -> bool:
         return self.index >= len(self.waypoints)
 
-    def act(self, state: SceneState) -> np.ndarray:
-        """Action towards the current waypoint (the last one once done); advances when it is reached."""
+    def act(self, state: SceneState, command: np.ndarray) -> np.ndarray:
+        """Action towards the current waypoint (the last one once done), from the commanded end-effector position;
+        advances when the waypoint is reached."""
         if not self.done:
             wp = self.waypoints[self.index]
             self.steps += 1
-            close = np.linalg.norm(wp.pos - state.ee) < wp.tol
+            close = np.linalg.norm(wp.pos - command) < wp.tol
             if (close and self.steps > wp.hold) or self.steps >= wp.timeout:
                 self.index, self.steps = self.index + 1, 0
         wp = self.waypoints[min(self.index, len(self.waypoints) - 1)]
         target = np.clip(wp.pos, TASK_WORKSPACE[0], TASK_WORKSPACE[1])
-        move = np.clip((target - state.ee) / self.max_translation, -1.0, 1.0)
+        move = np.clip((target - command) / self.max_translation, -1.0, 1.0)
         turn = np.clip(-state.yaw / self.max_yaw, -1.0, 1.0)  # keep the fingers square to the scene
         return np.array([*move, turn, 2.0 * wp.gripper - 1.0])
 
@@ -204,12 +213,13 @@ class PlanPolicy:
     def done(self) -> bool:
         return self.current >= len(self.primitives) - 1 and self.follower.done
 
-    def act(self, state: SceneState, rng: np.random.Generator | None = None) -> np.ndarray:
+    def act(self, state: SceneState, command: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The next action, from the scene state and the arm's commanded end-effector position."""
         while self.follower.done and self.current < len(self.primitives) - 1:
             self.current += 1
             self.starts.append(state)
             self.follower.start(self.primitives[self.current].plan(state))
-        action = self.follower.act(state)
+        action = self.follower.act(state, command)
         if self.noise and rng is not None:
             action[:4] += rng.normal(0.0, self.noise, 4)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
@@ -230,7 +240,8 @@ def cube_in_drawer(drawer: float, rng: np.random.Generator) -> np.ndarray:
 
 
 def random_arm(rng: np.random.Generator) -> np.ndarray:
-    return rng.uniform([0.18, -0.15, 0.07], [0.42, 0.15, 0.16])
+    """An end-effector position above the table, clear of the cabinet (y > 0.16) even with open fingers."""
+    return rng.uniform([0.18, -0.15, 0.07], [0.42, 0.1, 0.16])
 
 
 def drawer_fully(rng: np.random.Generator, open_: bool) -> float:

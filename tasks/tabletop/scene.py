@@ -25,6 +25,7 @@ DRAWER_TRAVEL = 0.12  # fully open
 HANDLE_STANDOFF = 0.06  # handle bar centre, in front of the drawer face
 HANDLE_Z = 0.045
 DRAWER_FLOOR_Z = 0.025  # top of the tray's floor
+TRAY_DEPTH = 0.12  # along y; its inside (0.11 m) must take the open fingers (0.084 m)
 BLOCK_HALF = 0.0225  # push block, a cube
 CUBE_HALF = 0.015  # pickable cube
 GRIPPER_DOWN = np.array([0.0, np.pi / 2, 0.0])  # roll, pitch, yaw of a gripper pointing at the table
@@ -79,8 +80,8 @@ def _lookat_xyaxes(eye: np.ndarray, target: np.ndarray) -> str:
 def scene_xml() -> str:
     arm = arm_mjcf()
     fy, t = DRAWER_FRONT_Y, 0.005  # wall half-thickness
-    cab_y0, cab_y1, cab_hx, cab_h = fy + 0.012, fy + 0.13, 0.085, 0.105
-    tray_hx, tray_depth, wall_lo, wall_hi = 0.075, 0.10, 0.008, 0.075  # the tray clears the table
+    cab_y0, cab_y1, cab_hx, cab_h = fy + 0.012, fy + TRAY_DEPTH + 0.012, 0.085, 0.105
+    tray_hx, tray_depth, wall_lo, wall_hi = 0.075, TRAY_DEPTH, 0.008, 0.075  # the tray clears the table
     wall_hz, wall_z = (wall_hi - wall_lo) / 2, (wall_hi + wall_lo) / 2
     bar_y = fy - HANDLE_STANDOFF
     eye = np.array([0.66, -0.36, 0.40])
@@ -195,9 +196,7 @@ class Scene:
 
     def step(self, bridge_action: np.ndarray) -> np.ndarray:
         """One control period: the Bridge action through the controller, then physics."""
-        executed = self.arm.apply(bridge_action)
-        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
-        return executed
+        return self.arm.step(bridge_action, self.substeps)
 
     def render(self) -> np.ndarray:
         self.renderer.update_scene(self.data, camera=self.camera)

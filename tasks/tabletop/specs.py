@@ -199,9 +199,8 @@ def data_plan(rng: np.random.Generator, state: SceneState, in_hand: bool) -> lis
     if in_hand:
         options = [[Place(_cube_target(rng, state))], [reach, Place(_cube_target(rng, state))]]
     else:
-        drawer = (OpenDrawer(float(rng.uniform(state.drawer + 0.03, DRAWER_TRAVEL)))
-                  if state.drawer < DRAWER_TRAVEL - 0.04 and (state.drawer < 0.05 or rng.random() < 0.5)
-                  else CloseDrawer(float(rng.uniform(0.0, max(0.0, state.drawer - 0.03)))))
+        opening = state.drawer < 0.05 or (state.drawer < DRAWER_TRAVEL - 0.04 and rng.random() < 0.5)
+        drawer = OpenDrawer(drawer_fully(rng, True)) if opening else CloseDrawer(drawer_fully(rng, False))
         options = [[reach], [Pick()], [reach, Pick()], [PushBlock(_push_target(rng, state))],
                    [reach, PushBlock(_push_target(rng, state))], [drawer], [reach, drawer]]
     return options[rng.integers(len(options))]

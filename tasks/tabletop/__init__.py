@@ -1,0 +1,76 @@
+"""The paper's five manipulation tasks on a simulated WidowX 250 (`crl.tasks` protocol).
+
+    drawer, pick_place_table, pick_place_drawer, push_block_open_drawer, push_block_close_drawer
+
+All five train on one "mixed" offline dataset of scripted primitives (`policies.MixedDataPolicy`); a task's
+config selects the evaluation goals and success rule (`specs`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from tasks.collect import collect_dataset
+from tasks.tabletop.env import DEFAULTS, TabletopEnv, check_options
+from tasks.tabletop.policies import MixedDataPolicy
+from tasks.tabletop.specs import TASK_NAMES
+
+# options that change the collected data; the success thresholds and evaluation seed do not
+DATA_OPTIONS = ("control_dt", "max_translation", "max_yaw", "camera", "settle_steps")
+
+
+def task_options(task_cfg: DictConfig) -> dict[str, Any]:
+    return check_options(dict(OmegaConf.to_container(task_cfg.options, resolve=True)))
+
+
+def make_env(task_cfg: DictConfig, obs: str = "image") -> TabletopEnv:
+    return TabletopEnv(task_cfg.name, obs, task_cfg.image_size, task_cfg.horizon, task_cfg.num_eval_goals,
+                       **task_options(task_cfg))
+
+
+def collection_settings(task_cfg: DictConfig) -> dict[str, Any]:
+    """What the mixed dataset depends on: the same for all five tasks, so they share one cached dataset."""
+    options = task_options(task_cfg)
+    collect = OmegaConf.to_container(task_cfg.collect, resolve=True)
+    collect.pop("workers", None)
+    return {"dataset": "tabletop-mixed", "image_size": task_cfg.image_size, "collect": collect,
+            "options": {k: options[k] for k in DATA_OPTIONS}}
+
+
+class _EnvFactory:  # picklable for spawned workers
+    def __init__(self, image_size: int, options: dict):
+        self.image_size, self.options = image_size, options
+
+    def __call__(self) -> TabletopEnv:
+        return TabletopEnv("drawer", "image", self.image_size, **self.options)
+
+
+class _PolicyFactory:
+    def __init__(self, noise: float):
+        self.noise = noise
+
+    def __call__(self) -> MixedDataPolicy:
+        return MixedDataPolicy(self.noise)
+
+
+def collect(task_cfg: DictConfig, out: str | Path, overwrite: bool = False, progress: bool = True) -> Path:
+    c = task_cfg.collect
+    options = {k: v for k, v in task_options(task_cfg).items() if k in DATA_OPTIONS}
+    lengths = c.episode_length if c.episode_length_max is None else (c.episode_length, c.episode_length_max)
+    size = {"transitions": c.transitions} if c.transitions else {"episodes": c.episodes}
+    return collect_dataset(
+        out, task="tabletop-mixed", env_factory=_EnvFactory(task_cfg.image_size, options),
+        policy_factory=_PolicyFactory(c.action_noise), episode_length=lengths, seed=c.seed, workers=c.workers,
+        overwrite=overwrite, progress=progress, **size,
+        collection={"policy": "MixedDataPolicy", **collection_settings(task_cfg)},
+    )
+
+
+def make_env_from_kwargs(task: str, obs: str = "image", image_size: int = 48, **kwargs: Any) -> TabletopEnv:
+    return TabletopEnv(task, obs, image_size, **kwargs)
+
+
+__all__ = ["DEFAULTS", "TASK_NAMES", "TabletopEnv", "collect", "collection_settings", "make_env"]
