@@ -1,5 +1,11 @@
 """Scripted offline data collection shared by every task: parallel rollouts, one atomic dataset write.
 
+    python -m tasks.collect task=<name|all> [transitions=250000 | episodes=N] [out=<path>] [workers=2]
+                            [image_size=48] [seed=0] [overwrite=true | resume=true]
+
+`task=all` is the mixed tabletop dataset that serves all five manipulation tasks. Without `out=` the dataset goes
+where `python -m crl.train task=<name>` looks for it (its cache), so collecting first and training later reuse it.
+
 A task supplies an environment factory and a scripted policy with `reset(env, rng)` and
 `select_action(obs, env, rng)` (and optionally `episode_info()`, a dict of labels such as the primitives it ran,
 summarised into the dataset's metadata). Episodes are seeded by their index and their lengths are drawn up front,
@@ -9,6 +15,8 @@ so the data do not depend on the number of worker processes.
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
+import time
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -117,3 +125,73 @@ def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, poli
         _worker.clear()
     writer.meta["collection"]["episode_labels"] = dict(sorted(labels.items()))
     return writer.close()
+
+
+# ------------------------------------------------------------------------------------------------------ CLI
+USAGE = ("usage: python -m tasks.collect task=<name|all> [transitions=N | episodes=N] [out=PATH] [workers=2] "
+         "[image_size=48] [seed=0] [overwrite=true | resume=true]")
+_ARGS = {"task", "transitions", "episodes", "out", "workers", "image_size", "seed", "overwrite", "resume"}
+
+
+def _flag(args: dict[str, str], key: str) -> bool:
+    value = args.get(key, "false").lower()
+    if value not in ("true", "false"):
+        raise ValueError(f"{key}: expected true or false, got {value!r}")
+    return value == "true"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from crl.config import ConfigError, load_config
+    from crl.data.format import DatasetError, open_dataset
+    from crl.tasks import collection_key, dataset_path, load_task
+
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = dict(a.split("=", 1) for a in argv if "=" in a)
+        bad = [a for a in argv if "=" not in a] + sorted(set(args) - _ARGS)
+        if bad or "task" not in args:
+            raise ValueError(f"unknown or missing argument(s) {bad or ['task=']}; valid: {sorted(_ARGS)}")
+        overwrite, resume = _flag(args, "overwrite"), _flag(args, "resume")
+        if overwrite and resume:
+            raise ValueError("overwrite=true and resume=true exclude each other")
+        name = "drawer" if args["task"] == "all" else args["task"]  # the five tabletop tasks share one dataset
+        overrides = [f"task={name}"]
+        if "transitions" in args:
+            overrides += [f"task.collect.transitions={args['transitions']}"]
+        if "episodes" in args:
+            overrides += [f"task.collect.episodes={args['episodes']}", "task.collect.transitions=null"]
+        overrides += [f"task.collect.{k}={args[k]}" for k in ("workers", "seed") if k in args]
+        overrides += [f"task.image_size={args['image_size']}"] if "image_size" in args else []
+        try:
+            cfg = load_config(overrides)
+        except ConfigError as exc:
+            raise ConfigError(f"{exc} (or all: the mixed tabletop dataset)" if "unknown task" in str(exc) else exc)
+        out = Path(args["out"]).expanduser() if "out" in args else dataset_path(cfg)
+        if out.exists() and not overwrite:
+            if not resume:
+                raise FileExistsError(f"out: {out} already exists; pass overwrite=true to replace it or resume=true "
+                                      "to keep it if it was collected with the same settings")
+            found = open_dataset(out).meta.get("collection", {}).get("key")
+            if found != collection_key(cfg.task):
+                raise FileExistsError(f"out: {out} holds a dataset collected with other settings (key {found}, "
+                                      f"these settings: {collection_key(cfg.task)}); choose another out or "
+                                      "overwrite=true")
+            print(f"{out}: complete, collected with these settings; nothing to do (collection is atomic, so a "
+                  "dataset that exists is whole)")
+            return 0
+    except (ValueError, ConfigError, DatasetError, FileExistsError) as exc:
+        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    path = load_task(cfg.task).collect(cfg.task, out, overwrite=overwrite)
+    meta = open_dataset(path).meta
+    transitions = meta["num_frames"] - meta["num_episodes"]
+    print(f"{path}: {meta['num_episodes']} episodes, {meta['num_frames']} frames, {transitions} transitions "
+          f"in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    import tasks  # noqa: F401  selects the EGL backend before any task imports mujoco
+
+    sys.exit(main())

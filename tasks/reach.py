@@ -16,6 +16,7 @@ import mujoco  # tasks/__init__.py has chosen the EGL backend
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from crl.tasks import collection_key
 from tasks.collect import collect_dataset
 from tasks.rendering import offscreen_renderer
 
@@ -220,7 +221,8 @@ def collect(task_cfg: DictConfig, out: str | Path, overwrite: bool = False, prog
         out, task=task_cfg.name, env_factory=_EnvFactory(task_cfg.image_size, options),
         policy_factory=_PolicyFactory(c.action_noise), episodes=c.episodes, episode_length=c.episode_length,
         seed=c.seed, workers=c.workers, overwrite=overwrite, progress=progress,
-        collection={"policy": "ScriptedReacher", **OmegaConf.to_container(c, resolve=True), "options": options},
+        collection={"policy": "ScriptedReacher", "key": collection_key(task_cfg),
+                    **OmegaConf.to_container(c, resolve=True), "options": options},
     )
 
 

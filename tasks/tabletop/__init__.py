@@ -13,6 +13,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from crl.tasks import collection_key
 from tasks.collect import collect_dataset
 from tasks.tabletop.env import DEFAULTS, TabletopEnv, check_options
 from tasks.tabletop.policies import MixedDataPolicy
@@ -65,7 +66,7 @@ def collect(task_cfg: DictConfig, out: str | Path, overwrite: bool = False, prog
         out, task="tabletop-mixed", env_factory=_EnvFactory(task_cfg.image_size, options),
         policy_factory=_PolicyFactory(c.action_noise), episode_length=lengths, seed=c.seed, workers=c.workers,
         overwrite=overwrite, progress=progress, **size,
-        collection={"policy": "MixedDataPolicy", **collection_settings(task_cfg)},
+        collection={"policy": "MixedDataPolicy", "key": collection_key(task_cfg), **collection_settings(task_cfg)},
     )
 
 

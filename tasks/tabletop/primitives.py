@@ -240,8 +240,9 @@ def cube_in_drawer(drawer: float, rng: np.random.Generator) -> np.ndarray:
 
 
 def random_arm(rng: np.random.Generator) -> np.ndarray:
-    """An end-effector position above the table, clear of the cabinet (y > 0.16) even with open fingers."""
-    return rng.uniform([0.18, -0.15, 0.07], [0.42, 0.1, 0.16])
+    """An end-effector position clear of everything: fingertips above the drawer walls, open fingers short of
+    the cabinet (y > 0.16)."""
+    return rng.uniform([0.18, -0.15, 0.1], [0.42, 0.1, 0.16])
 
 
 def drawer_fully(rng: np.random.Generator, open_: bool) -> float:

@@ -89,7 +89,7 @@ def scene_xml() -> str:
     return f"""
 <mujoco model="widowx_tabletop">
   {arm['compiler']}
-  <option timestep="0.004" integrator="implicitfast"/>
+  <option timestep="0.004" integrator="implicitfast" cone="elliptic" impratio="10"/>
   <visual>
     <quality shadowsize="0" offsamples="0"/>
     <global offwidth="640" offheight="640"/>

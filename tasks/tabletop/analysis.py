@@ -1,0 +1,49 @@
+"""Statistics of a collected tabletop dataset, and the check that no trajectory solves an evaluation task.
+
+A trajectory *completes* evaluation pair k of a task when its first frame matches the pair's start (every object
+the task judges within the success thresholds of its start position) but not its goal, and its last frame
+satisfies the task's success rule for goal k. The paper's datasets have none; `completions` counts them.
+`goal_reaches` is a looser count: trajectories that begin outside and end inside some evaluation goal's success
+region, from any start.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crl.data.format import open_dataset
+from tasks.tabletop import specs
+from tasks.tabletop.env import DEFAULTS
+from tasks.tabletop.scene import SceneState
+
+
+def dataset_report(path: str | Path, num_goals: int = 50, eval_seed: int = DEFAULTS["eval_seed"]) -> dict[str, Any]:
+    ds = open_dataset(path)
+    bounds = ds.episode_bounds
+    first = [SceneState.from_vector(ds.state[b]) for b in bounds[:-1]]
+    last = [SceneState.from_vector(ds.state[b - 1]) for b in bounds[1:]]
+    lengths = np.diff(bounds)
+    labels = ds.meta.get("collection", {}).get("episode_labels", {})
+    report: dict[str, Any] = {
+        "path": str(path), "episodes": ds.num_episodes, "frames": ds.num_frames,
+        "transitions": int(ds.num_frames - ds.num_episodes),
+        "episode_length": {"min": int(lengths.min()), "mean": float(lengths.mean()), "max": int(lengths.max())},
+        "plans": {k.split("=", 1)[1]: v for k, v in labels.items() if k.startswith("plan=")},
+        "primitives": {k.split("=", 1)[1]: v for k, v in labels.items() if k.startswith("primitive=")},
+        "completions": {}, "goal_reaches": {},
+    }
+    for task in specs.TASK_NAMES:
+        pairs = specs.evaluation_set(task, num_goals, eval_seed)
+        completes = reaches = 0
+        for s0, s1 in zip(first, last):
+            at_start = [specs.success(task, s0, start, DEFAULTS) for start, _ in pairs]
+            at_goal_before = [specs.success(task, s0, goal, DEFAULTS) for _, goal in pairs]
+            at_goal_after = [specs.success(task, s1, goal, DEFAULTS) for _, goal in pairs]
+            completes += any(a and not b and c for a, b, c in zip(at_start, at_goal_before, at_goal_after))
+            reaches += any(b and not a for a, b in zip(at_goal_before, at_goal_after))
+        report["completions"][task] = completes
+        report["goal_reaches"][task] = reaches
+    return report
