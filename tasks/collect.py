@@ -75,7 +75,7 @@ def episode_plan(seed: int, episode_length: int | tuple[int, int], episodes: int
     while (len(plan) < episodes) if episodes is not None else (sum(n - 1 for _, n in plan) < transitions):
         plan.append((0, int(rng.integers(lo, hi + 1))))
     seeds = [int(s.generate_state(1)[0]) for s in root.spawn(len(plan))]
-    return [(s, n) for s, (_, n) in zip(seeds, plan)]
+    return [(s, n) for s, (_, n) in zip(seeds, plan, strict=True)]
 
 
 def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, policy_factory: PolicyFactory,
@@ -165,7 +165,9 @@ def main(argv: list[str] | None = None) -> int:
         try:
             cfg = load_config(overrides)
         except ConfigError as exc:
-            raise ConfigError(f"{exc} (or all: the mixed tabletop dataset)" if "unknown task" in str(exc) else exc)
+            if "unknown task" in str(exc):
+                raise ConfigError(f"{exc} (or all: the mixed tabletop dataset)") from None
+            raise
         out = Path(args["out"]).expanduser() if "out" in args else dataset_path(cfg)
         if out.exists() and not overwrite:
             if not resume:

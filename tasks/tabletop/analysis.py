@@ -38,12 +38,12 @@ def dataset_report(path: str | Path, num_goals: int = 50, eval_seed: int = DEFAU
     for task in specs.TASK_NAMES:
         pairs = specs.evaluation_set(task, num_goals, eval_seed)
         completes = reaches = 0
-        for s0, s1 in zip(first, last):
+        for s0, s1 in zip(first, last, strict=True):
             at_start = [specs.success(task, s0, start, DEFAULTS) for start, _ in pairs]
             at_goal_before = [specs.success(task, s0, goal, DEFAULTS) for _, goal in pairs]
             at_goal_after = [specs.success(task, s1, goal, DEFAULTS) for _, goal in pairs]
-            completes += any(a and not b and c for a, b, c in zip(at_start, at_goal_before, at_goal_after))
-            reaches += any(b and not a for a, b in zip(at_goal_before, at_goal_after))
+            completes += any(a and not b and c for a, b, c in zip(at_start, at_goal_before, at_goal_after, strict=True))
+            reaches += any(b and not a for a, b in zip(at_goal_before, at_goal_after, strict=True))
         report["completions"][task] = completes
         report["goal_reaches"][task] = reaches
     return report

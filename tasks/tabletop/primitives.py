@@ -13,8 +13,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tasks.tabletop.scene import (BLOCK_HALF, CUBE_HALF, CUBE_IN_HAND, DRAWER_FLOOR_Z, DRAWER_FRONT_Y, DRAWER_TRAVEL,
-                                  DRAWER_X, TASK_WORKSPACE, TRAY_DEPTH, SceneState, handle_position)
+from tasks.tabletop.scene import (
+    BLOCK_HALF,
+    CUBE_HALF,
+    CUBE_IN_HAND,
+    DRAWER_FLOOR_Z,
+    DRAWER_FRONT_Y,
+    DRAWER_TRAVEL,
+    DRAWER_X,
+    TASK_WORKSPACE,
+    TRAY_DEPTH,
+    SceneState,
+    handle_position,
+)
 
 CLEAR_Z = 0.14  # travel height: a held cube clears the drawer walls (0.075 m)
 GRASP_Z = CUBE_HALF + 0.011  # end effector when the finger pads straddle a cube resting on a surface
@@ -227,7 +238,7 @@ class PlanPolicy:
 
 # ------------------------------------------------------------------------------------------------ placements
 TABLE_REGION = np.array([[0.17, -0.22], [0.43, 0.02]])  # free table area in front of the drawer's path
-DRAWER_INSIDE = np.array([0.33, 0.205])  # centre of the tray's floor when closed (x, y); moves -y with the drawer
+DRAWER_INSIDE = np.array([DRAWER_X, DRAWER_FRONT_Y + TRAY_DEPTH / 2])  # tray floor centre when closed; moves -y
 
 
 DRAWER_SPOT_SPREAD = np.array([0.03, 0.008])  # the open fingers (0.084 m along y) must clear the tray's walls

@@ -81,6 +81,7 @@ def scene_xml() -> str:
     arm = arm_mjcf()
     fy, t = DRAWER_FRONT_Y, 0.005  # wall half-thickness
     cab_y0, cab_y1, cab_hx, cab_h = fy + 0.012, fy + TRAY_DEPTH + 0.012, 0.085, 0.105
+    side = f'size="{t} {(cab_y1 - cab_y0) / 2} {cab_h / 2}"'  # the cabinet's side walls
     tray_hx, tray_depth, wall_lo, wall_hi = 0.075, TRAY_DEPTH, 0.008, 0.075  # the tray clears the table
     wall_hz, wall_z = (wall_hi - wall_lo) / 2, (wall_hi + wall_lo) / 2
     bar_y = fy - HANDLE_STANDOFF
@@ -112,9 +113,9 @@ def scene_xml() -> str:
       <geom type="box" size="{cab_hx} {(cab_y1 - cab_y0) / 2} {t}" pos="0 {(cab_y0 + cab_y1) / 2} {cab_h - t}"
             rgba=".55 .35 .2 1" class="scene"/>
       <geom type="box" size="{cab_hx} {t} {cab_h / 2}" pos="0 {cab_y1} {cab_h / 2}" rgba=".55 .35 .2 1" class="scene"/>
-      <geom type="box" size="{t} {(cab_y1 - cab_y0) / 2} {cab_h / 2}" pos="{-cab_hx} {(cab_y0 + cab_y1) / 2} {cab_h / 2}"
+      <geom type="box" {side} pos="{-cab_hx} {(cab_y0 + cab_y1) / 2} {cab_h / 2}"
             rgba=".55 .35 .2 1" class="scene"/>
-      <geom type="box" size="{t} {(cab_y1 - cab_y0) / 2} {cab_h / 2}" pos="{cab_hx} {(cab_y0 + cab_y1) / 2} {cab_h / 2}"
+      <geom type="box" {side} pos="{cab_hx} {(cab_y0 + cab_y1) / 2} {cab_h / 2}"
             rgba=".55 .35 .2 1" class="scene"/>
     </body>
     <body name="drawer" pos="{DRAWER_X} 0 0">

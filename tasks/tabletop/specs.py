@@ -13,8 +13,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tasks.tabletop.primitives import (TABLE_REGION, CloseDrawer, OpenDrawer, Pick, Place, Primitive, PushBlock, Reach,
-                                       cube_in_drawer, drawer_fully, random_arm)
+from tasks.tabletop.primitives import (
+    TABLE_REGION,
+    CloseDrawer,
+    OpenDrawer,
+    Pick,
+    Place,
+    Primitive,
+    PushBlock,
+    Reach,
+    cube_in_drawer,
+    drawer_fully,
+    random_arm,
+)
 from tasks.tabletop.scene import BLOCK_HALF, CUBE_HALF, DRAWER_TRAVEL, DRAWER_X, SceneState, handle_position
 
 TASK_NAMES = ("drawer", "pick_place_table", "pick_place_drawer", "push_block_open_drawer", "push_block_close_drawer")
@@ -29,6 +40,18 @@ def clear_of_drawer(xy: np.ndarray, half: float, drawer: float) -> bool:
     """Whether an object of half-size `half` at `xy` on the table stays out of the drawer's footprint."""
     handle_front = handle_position(drawer)[1] - 0.006
     return bool(abs(xy[0] - DRAWER_X) > 0.09 + half or xy[1] < handle_front - half - 0.004)
+
+
+def _first(rng: np.random.Generator, draw: Callable, ok: Callable, tries: int = 1000, required: str = ""):
+    """Rejection sampling with a bound: the first of `tries` draws that is `ok`, else None (or, when the draw is
+    `required`, an error naming it: the regions are sized so that this never happens)."""
+    for _ in range(tries):
+        x = draw()
+        if ok(x):
+            return x
+    if required:
+        raise RuntimeError(f"no valid {required} in {tries} draws")
+    return None
 
 
 def _on_table(xy: np.ndarray, half: float) -> np.ndarray:
@@ -57,11 +80,10 @@ def _drawer(rng):
 
 def _pick_place_table(rng):
     block, _ = _parked(rng)
-    while True:
-        a, b = _uniform(rng, TABLE_REGION), _uniform(rng, TABLE_REGION)
-        clear = min(np.linalg.norm(a - block[:2]), np.linalg.norm(b - block[:2])) > 0.07
-        if np.linalg.norm(a - b) > 0.15 and clear:
-            break
+    a, b = _first(rng, lambda: (_uniform(rng, TABLE_REGION), _uniform(rng, TABLE_REGION)),
+                  lambda ab: np.linalg.norm(ab[0] - ab[1]) > 0.15
+                  and min(np.linalg.norm(ab[0] - block[:2]), np.linalg.norm(ab[1] - block[:2])) > 0.07,
+                  required="cube start and goal")
     start = _scene(rng, 0.0, block, _on_table(a, CUBE_HALF))
     return start, _scene(rng, 0.0, block, _on_table(b, CUBE_HALF))
 
@@ -69,10 +91,8 @@ def _pick_place_table(rng):
 def _pick_place_drawer(rng):
     block, _ = _parked(rng)
     drawer = drawer_fully(rng, True)
-    while True:
-        a = rng.uniform([0.24, -0.22], [0.43, -0.1])
-        if np.linalg.norm(a - block[:2]) > 0.07:
-            break
+    a = _first(rng, lambda: rng.uniform([0.24, -0.22], [0.43, -0.1]), lambda a: np.linalg.norm(a - block[:2]) > 0.07,
+               required="cube start")
     start = _scene(rng, drawer, block, _on_table(a, CUBE_HALF))
     return start, _scene(rng, drawer, block, cube_in_drawer(drawer, rng))
 
@@ -159,17 +179,14 @@ def sample_data_scene(rng: np.random.Generator) -> tuple[SceneState, bool]:
         drawer = drawer_fully(rng, True)
         block = _on_table(BLOCK_BLOCKS_CLOSING + rng.uniform([-0.02, -0.004], [0.02, 0.004]), BLOCK_HALF)
     else:
-        while True:
-            block = _on_table(_uniform(rng, TABLE_REGION), BLOCK_HALF)
-            if clear_of_drawer(block, BLOCK_HALF, drawer):
-                break
-    while True:  # the cube somewhere on the table, clear of the block (or in the open drawer)
-        if drawer > 0.09 and rng.random() < 0.25:
-            cube = cube_in_drawer(drawer, rng)
-            break
-        cube = _on_table(_uniform(rng, TABLE_REGION), CUBE_HALF)
-        if np.linalg.norm(cube[:2] - block[:2]) > 0.06 and clear_of_drawer(cube, CUBE_HALF, drawer):
-            break
+        block = _first(rng, lambda: _on_table(_uniform(rng, TABLE_REGION), BLOCK_HALF),
+                       lambda b: clear_of_drawer(b, BLOCK_HALF, drawer), required="block placement")
+    if drawer > 0.09 and rng.random() < 0.25:
+        cube = cube_in_drawer(drawer, rng)
+    else:  # on the table, clear of the block and the drawer (the table region always has room for both)
+        cube = _first(rng, lambda: _on_table(_uniform(rng, TABLE_REGION), CUBE_HALF),
+                      lambda c: np.linalg.norm(c[:2] - block[:2]) > 0.06 and clear_of_drawer(c, CUBE_HALF, drawer),
+                      required="cube placement")
     in_hand = bool(rng.random() < 0.15)
     return SceneState(random_arm(rng), 0.0, 1.0, drawer, block, cube), in_hand
 
@@ -177,19 +194,21 @@ def sample_data_scene(rng: np.random.Generator) -> tuple[SceneState, bool]:
 def _cube_target(rng: np.random.Generator, state: SceneState) -> np.ndarray:
     if state.drawer > 0.09 and rng.random() < 0.4:
         return cube_in_drawer(state.drawer, rng)
-    while True:
-        xy = _uniform(rng, TABLE_REGION)
-        if np.linalg.norm(xy - state.block[:2]) > 0.06 and clear_of_drawer(xy, CUBE_HALF, state.drawer):
-            return _on_table(xy, CUBE_HALF)
+    return _first(rng, lambda: _on_table(_uniform(rng, TABLE_REGION), CUBE_HALF),
+                  lambda c: np.linalg.norm(c[:2] - state.block[:2]) > 0.06
+                  and clear_of_drawer(c, CUBE_HALF, state.drawer))
 
 
-def _push_target(rng: np.random.Generator, state: SceneState) -> np.ndarray:
-    while True:
-        direction = rng.choice([[1, 0], [-1, 0], [0, 1], [0, -1]]) * rng.uniform(0.05, 0.15)
-        xy = state.block[:2] + direction
+def _push_target(rng: np.random.Generator, state: SceneState) -> np.ndarray | None:
+    """A straight push of 0.05-0.15 m along x or y that keeps the block on the table and clear of cube and
+    drawer; None when the block is boxed in (then the plan does not push)."""
+    def ok(xy):
         in_bounds = np.all(xy >= TABLE_REGION[0] - [0.02, 0.0]) and np.all(xy <= TABLE_REGION[1] + [0.02, 0.04])
-        if in_bounds and np.linalg.norm(xy - state.cube[:2]) > 0.06 and clear_of_drawer(xy, BLOCK_HALF, state.drawer):
-            return xy
+        return bool(in_bounds and np.linalg.norm(xy - state.cube[:2]) > 0.06
+                    and clear_of_drawer(xy, BLOCK_HALF, state.drawer))
+
+    steps = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]])
+    return _first(rng, lambda: state.block[:2] + steps[rng.integers(4)] * rng.uniform(0.05, 0.15), ok, tries=200)
 
 
 def data_plan(rng: np.random.Generator, state: SceneState, in_hand: bool) -> list[Primitive]:
@@ -197,10 +216,13 @@ def data_plan(rng: np.random.Generator, state: SceneState, in_hand: bool) -> lis
     push with a drawer motion. Reaching moves to random points fill the rest of the trajectory."""
     reach = Reach(random_arm(rng))
     if in_hand:
-        options = [[Place(_cube_target(rng, state))], [reach, Place(_cube_target(rng, state))]]
+        target = _cube_target(rng, state)
+        options = [[Place(target)], [reach, Place(target)]] if target is not None else [[reach]]
     else:
         opening = state.drawer < 0.05 or (state.drawer < DRAWER_TRAVEL - 0.04 and rng.random() < 0.5)
         drawer = OpenDrawer(drawer_fully(rng, True)) if opening else CloseDrawer(drawer_fully(rng, False))
-        options = [[reach], [Pick()], [reach, Pick()], [PushBlock(_push_target(rng, state))],
-                   [reach, PushBlock(_push_target(rng, state))], [drawer], [reach, drawer]]
+        options = [[reach], [Pick()], [reach, Pick()], [drawer], [reach, drawer]]
+        push = _push_target(rng, state)
+        if push is not None:
+            options += [[PushBlock(push)], [reach, PushBlock(push)]]
     return options[rng.integers(len(options))]

@@ -1,0 +1,116 @@
+"""Write docs/tasks.md: per task an initial observation and its goal, the success rule, the oracle's success on the
+50 evaluation goals and the mixed dataset's statistics.
+
+    python -m tasks.report data=<mixed dataset> oracle=<tasks.oracle out json> [out=docs]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+
+import tasks  # noqa: F401  (EGL before mujoco)
+from tasks.tabletop import TASK_NAMES, specs
+from tasks.tabletop.analysis import dataset_report
+from tasks.tabletop.env import DEFAULTS, TabletopEnv
+
+RULES = {
+    "drawer": "drawer handle within {drawer_threshold} m of its goal position",
+    "pick_place_table": "cube within {object_threshold} m of its goal, height error < {height_threshold} m",
+    "pick_place_drawer": "cube within {object_threshold} m of its goal inside the drawer, height error "
+                         "< {height_threshold} m",
+    "push_block_open_drawer": "block within {object_threshold} m of its goal (height error < {height_threshold} m) "
+                              "and drawer handle within {drawer_threshold} m of its goal",
+    "push_block_close_drawer": "block within {object_threshold} m of its goal (height error < {height_threshold} m) "
+                               "and drawer handle within {drawer_threshold} m of its goal",
+}
+
+
+def _upscale(image: np.ndarray, size: int) -> np.ndarray:
+    k = size // image.shape[0]
+    return image.repeat(k, 0).repeat(k, 1)
+
+
+def task_figure(task: str, path: Path, goal_index: int = 0) -> None:
+    """[start | goal] at 128x128, then the same pair at the 48x48 the policy sees (pixels enlarged)."""
+    panels = []
+    for size in (128, 48):
+        env = TabletopEnv(task, image_size=size, num_eval_goals=goal_index + 1)
+        obs, _ = env.reset(options={"goal_index": goal_index})
+        panels += [_upscale(obs["image"], 128) if size != 128 else obs["image"],
+                   _upscale(obs["goal_image"], 128) if size != 128 else obs["goal_image"]]
+        env.close()
+    gap = np.full((128, 4, 3), 255, np.uint8)
+    iio.imwrite(path, np.concatenate([panels[0], gap, panels[1], gap * 0 + 200, panels[2], gap, panels[3]], 1))
+
+
+def write_report(data: Path, oracle_rows: list[dict], out: Path) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tasks").mkdir(exist_ok=True)
+    stats = dataset_report(data)
+    oracle = {row["task"]: row for row in oracle_rows}
+    lines = ["# Simulated tasks", "",
+             "The paper's five image-based manipulation tasks on a simulated WidowX 250 (`tasks/tabletop`). "
+             "Images come from the `front` camera at 48x48 (64 and 128 selectable with `task.image_size`). "
+             "Actions are 5-D `[dx, dy, dz, dyaw, gripper]` in [-1, 1] (the authors' simulated action space), scaled "
+             f"by {DEFAULTS['max_translation']} m and {DEFAULTS['max_yaw']} rad per step and executed at "
+             f"{1 / DEFAULTS['control_dt']:.0f} Hz as Bridge actions by the arm's controller (`tasks/widowx.py`). "
+             "Episodes last 400 steps; success is judged on object state at the final step.", "",
+             "Each figure: the start observation and the goal image of evaluation goal 0 at 128x128, then the same "
+             "pair at 48x48.", ""]
+    for task in TASK_NAMES:
+        figure = out / "tasks" / f"{task}.png"
+        task_figure(task, figure)
+        row = oracle.get(task)
+        result = (f"{row['successes']}/{row['goals']} ({row['success_rate']:.2f}), plan finished after "
+                  f"{row['mean_plan_steps']:.0f} steps on average" if row else "not measured")
+        lines += [f"## `{task}`", "", specs.TASKS[task].description.capitalize() + ".", "",
+                  f"![{task}: start and goal](tasks/{task}.png)", "",
+                  f"- Success: {RULES[task].format(**DEFAULTS)}.",
+                  f"- Oracle (`tasks/tabletop/policies.py:Oracle`, state access, no noise): {result}.",
+                  f"- Trajectories of the dataset below that solve one of its 50 evaluation pairs from the pair's "
+                  f"start: {stats['completions'][task]} of {stats['episodes']}; that end inside some goal's success "
+                  f"region from outside it: {stats['goal_reaches'][task]}.", ""]
+    n = stats["episodes"]
+    lines += ["## The mixed offline dataset", "",
+              f"`{stats['path']}`: {stats['transitions']} transitions in {n} trajectories of "
+              f"{stats['episode_length']['min']}-{stats['episode_length']['max']} frames (mean "
+              f"{stats['episode_length']['mean']:.1f}). Each trajectory starts from a randomised scene (a quarter with "
+              "the block obstructing the drawer, 15% with the cube already in the gripper) and runs one or two "
+              "primitives with Gaussian action noise; reaching moves fill the rest. No trajectory holds a pick with "
+              "its place, or a block push with a drawer motion, so the multi-stage tasks must be stitched.", "",
+              "| plan | trajectories | share |", "|---|---|---|"]
+    lines += [f"| {plan} | {count} | {count / n:.3f} |" for plan, count in sorted(stats["plans"].items())]
+    lines += ["", "| primitive | runs |", "|---|---|"]
+    lines += [f"| {p} | {c} |" for p, c in sorted(stats["primitives"].items())]
+    lines += ["", "*Completions* counts trajectories whose first frame matches an evaluation pair's start and whose "
+              "last frame satisfies its goal under the success rule (`tasks/tabletop/analysis.py`). For `drawer`, "
+              "one open or close primitive from a closed or open drawer *is* the whole task, so this dataset, like "
+              "any with those primitives, contains solutions of it; the paper states that none of its trajectories "
+              "complete a task. For the other tasks, completions can only come from an object that starts within "
+              "the threshold of both start and goal, or from a push that happens to clear the block as well.", "",
+              "Regenerate this page:", "", "```",
+              "python -m tasks.collect task=all transitions=250000 out=<mixed>",
+              "python -m tasks.oracle task=all goals=50 out=oracle.json",
+              f"python -m tasks.report data=<mixed> oracle=oracle.json out={out}", "```", ""]
+    page = out / "tasks.md"
+    page.write_text("\n".join(lines))
+    return page
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv) if "=" in a)
+    if "data" not in args:
+        print("usage: python -m tasks.report data=<mixed dataset> [oracle=<json>] [out=docs]", file=sys.stderr)
+        return 2
+    rows = json.loads(Path(args["oracle"]).read_text()) if "oracle" in args else []
+    print(write_report(Path(args["data"]), rows, Path(args.get("out", "docs"))))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
