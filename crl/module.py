@@ -75,7 +75,7 @@ class StableCRL(L.LightningModule):
         """Augmentation and action noise of a step depend only on (seed, stream, rank, step): resumes are exact,
         and each process of a multi-GPU run draws its own."""
         entropy = [self.cfg.seed, stream, self.global_rank, index]
-        seed = int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> 1)
+        seed = int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0]) >> 1  # torch wants < 2**63
         return torch.Generator(device=self.device).manual_seed(seed)
 
     # ---------------------------------------------------------------------------------------------- objectives

@@ -37,7 +37,7 @@ DEFAULTS: dict[str, Any] = {
     "eval_seed": 2024,
     "oracle_steps": 150,  # budget of the oracle that makes each goal
 }
-_GOAL_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # (task, seed, k, size) -> goal
+_GOAL_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # (task, seed, k, size) -> goal
 
 
 def check_options(options: dict[str, Any]) -> dict[str, Any]:
@@ -56,8 +56,12 @@ class RobosuiteGoalEnv(gym.Env):
             raise ValueError(f"unknown robosuite task {task!r}; valid tasks: {', '.join(SUITE_ENVS)}")
         if obs not in ("image", "state"):
             raise ValueError(f"obs: expected 'image' or 'state', got {obs!r}")
-        import robosuite
-        from robosuite.controllers import load_composite_controller_config
+        try:
+            import robosuite
+            from robosuite.controllers import load_composite_controller_config
+        except ImportError as exc:
+            raise ImportError(f"{task} needs robosuite: pip install -e '.[robosuite]' (robosuite 1.5.2 with mujoco "
+                              "3.3.x and numpy < 2; tox -e robosuite runs its tests)") from exc
 
         self.task, self.obs_mode, self.horizon, self.num_eval_goals = task, obs, horizon, num_eval_goals
         self.options = check_options(options)
@@ -108,18 +112,6 @@ class RobosuiteGoalEnv(gym.Env):
         self.renderer.update_scene(self.data, camera=self.options["camera"])
         return self.renderer.render().copy()
 
-    def _sim_state(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.data.qpos.copy(), self.data.qvel.copy()
-
-    def _restore(self, state: tuple[np.ndarray, np.ndarray]) -> None:
-        self.data.qpos[:], self.data.qvel[:] = state
-        mujoco.mj_forward(self.model, self.data)
-        self.suite.sim.forward()
-        for part in self.robot.composite_controller.part_controllers.values():  # goals = the restored pose
-            if hasattr(part, "update"):
-                part.update(force=True)
-            part.reset_goal()
-
     # ----------------------------------------------------------------------------------------- goals
     def _seeded_reset(self, seed: Any) -> None:
         self.suite.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
@@ -129,17 +121,15 @@ class RobosuiteGoalEnv(gym.Env):
         """Solve goal k's reset with the oracle; returns (goal state vector, goal image)."""
         key = (self.task, self.options["eval_seed"], k, self.image_size if self.obs_mode == "image" else 0)
         if key not in _GOAL_CACHE:
-            start = self._sim_state()
             oracle = ScriptedSolver(self.task)
             for _ in range(self.options["oracle_steps"]):
                 self.suite.step(oracle.action(self))
             if not oracle.goal_reached(self):
                 raise RuntimeError(f"{self.task}: the scripted solver did not reach a goal for goal_index {k}")
             image = self.render() if self.obs_mode == "image" else np.zeros(0, np.uint8)
-            _GOAL_CACHE[key] = (self._state(), image, start[0])
-            self._restore(start)
-        goal_state, image, _ = _GOAL_CACHE[key]
-        return goal_state, image
+            _GOAL_CACHE[key] = (self._state(), image)
+            self._seeded_reset([self.options["eval_seed"], k])  # the same start as when the goal is cached
+        return _GOAL_CACHE[key]
 
     def solved_by(self, objects: np.ndarray, goal_objects: np.ndarray) -> bool:
         """Success on object state (see the module docstring)."""
