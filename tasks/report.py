@@ -30,22 +30,26 @@ RULES = {
 }
 
 
-def _upscale(image: np.ndarray, size: int) -> np.ndarray:
-    k = size // image.shape[0]
-    return image.repeat(k, 0).repeat(k, 1)
+HEIGHT = 144  # 48x48 frames are shown 3x enlarged; 128x128 ones are padded to this height
+
+
+def _panel(image: np.ndarray) -> np.ndarray:
+    k = max(1, HEIGHT // image.shape[0])
+    image = image.repeat(k, 0).repeat(k, 1)
+    pad = HEIGHT - image.shape[0]
+    return np.pad(image, ((pad // 2, pad - pad // 2), (0, 0), (0, 0)), constant_values=255)
 
 
 def task_figure(task: str, path: Path, goal_index: int = 0) -> None:
-    """[start | goal] at 128x128, then the same pair at the 48x48 the policy sees (pixels enlarged)."""
+    """[start | goal] at 128x128, then the same pair at the 48x48 the policy sees (pixels enlarged 3x)."""
     panels = []
     for size in (128, 48):
         env = TabletopEnv(task, image_size=size, num_eval_goals=goal_index + 1)
         obs, _ = env.reset(options={"goal_index": goal_index})
-        panels += [_upscale(obs["image"], 128) if size != 128 else obs["image"],
-                   _upscale(obs["goal_image"], 128) if size != 128 else obs["goal_image"]]
+        panels += [_panel(obs["image"]), _panel(obs["goal_image"])]
         env.close()
-    gap = np.full((128, 4, 3), 255, np.uint8)
-    iio.imwrite(path, np.concatenate([panels[0], gap, panels[1], gap * 0 + 200, panels[2], gap, panels[3]], 1))
+    gap, wide = np.full((HEIGHT, 4, 3), 255, np.uint8), np.full((HEIGHT, 16, 3), 255, np.uint8)
+    iio.imwrite(path, np.concatenate([panels[0], gap, panels[1], wide, panels[2], gap, panels[3]], 1))
 
 
 def write_report(data: Path, oracle_rows: list[dict], out: Path) -> Path:
@@ -77,7 +81,9 @@ def write_report(data: Path, oracle_rows: list[dict], out: Path) -> Path:
                   f"region from outside it: {stats['goal_reaches'][task]}.", ""]
     n = stats["episodes"]
     lines += ["## The mixed offline dataset", "",
-              f"`{stats['path']}`: {stats['transitions']} transitions in {n} trajectories of "
+              f"`python -m tasks.collect task=all transitions={stats['collect']['transitions']} "
+              f"seed={stats['collect']['seed']} out={stats['path']}`: {stats['transitions']} transitions in {n} "
+              "trajectories of "
               f"{stats['episode_length']['min']}-{stats['episode_length']['max']} frames (mean "
               f"{stats['episode_length']['mean']:.1f}). Each trajectory starts from a randomised scene (a quarter with "
               "the block obstructing the drawer, 15% with the cube already in the gripper) and runs one or two "
@@ -91,8 +97,12 @@ def write_report(data: Path, oracle_rows: list[dict], out: Path) -> Path:
               "last frame satisfies its goal under the success rule (`tasks/tabletop/analysis.py`). For `drawer`, "
               "one open or close primitive from a closed or open drawer *is* the whole task, so this dataset, like "
               "any with those primitives, contains solutions of it; the paper states that none of its trajectories "
-              "complete a task. For the other tasks, completions can only come from an object that starts within "
-              "the threshold of both start and goal, or from a push that happens to clear the block as well.", "",
+              "complete a task. Evaluation goals move each object by more than twice its success threshold, so an "
+              "object left alone cannot count as moved. The few completions of the other tasks come from two "
+              "sources found by inspecting them: the drawer's 0.12 m travel is less than twice the 0.065 m "
+              "threshold, so a half-open drawer is within the threshold of both `open` and `closed` and a lone "
+              "block push then satisfies a push-block task; and a push or a drawer motion that drags the cube along "
+              "the table.", "",
               "Regenerate this page:", "", "```",
               "python -m tasks.collect task=all transitions=250000 out=<mixed>",
               "python -m tasks.oracle task=all goals=50 out=oracle.json",

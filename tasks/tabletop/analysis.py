@@ -29,6 +29,7 @@ def dataset_report(path: str | Path, num_goals: int = 50, eval_seed: int = DEFAU
     labels = ds.meta.get("collection", {}).get("episode_labels", {})
     report: dict[str, Any] = {
         "path": str(path), "episodes": ds.num_episodes, "frames": ds.num_frames,
+        "collect": ds.meta.get("collection", {}).get("collect", {}),
         "transitions": int(ds.num_frames - ds.num_episodes),
         "episode_length": {"min": int(lengths.min()), "mean": float(lengths.mean()), "max": int(lengths.max())},
         "plans": {k.split("=", 1)[1]: v for k, v in labels.items() if k.startswith("plan=")},

@@ -31,7 +31,10 @@ from tasks.tabletop.scene import BLOCK_HALF, CUBE_HALF, DRAWER_TRAVEL, DRAWER_X,
 TASK_NAMES = ("drawer", "pick_place_table", "pick_place_drawer", "push_block_open_drawer", "push_block_close_drawer")
 BLOCK_BLOCKS_OPENING = np.array([DRAWER_X, 0.045])  # just in front of the closed drawer's handle
 BLOCK_BLOCKS_CLOSING = np.array([DRAWER_X, -0.058])  # against the open drawer's handle, hiding it
-BLOCK_PUSHED_ASIDE_X = (0.17, 0.21)  # where the multi-stage tasks' goals put the block: clear of the drawer
+# Evaluation goals move an object farther than twice the success threshold (2 x 0.08 m), so no object can be near
+# enough to both its start and its goal for a trajectory that leaves it alone to count as solving the task.
+MIN_GOAL_DISPLACEMENT = 0.165
+BLOCK_PUSH_ASIDE = (MIN_GOAL_DISPLACEMENT, 0.18)  # the multi-stage goals push the block this far along -x
 BLOCK_PARKED = np.array([[0.16, -0.22], [0.22, -0.16]])  # out of the way in tasks that do not use it
 CUBE_PARKED = np.array([[0.38, -0.24], [0.44, -0.18]])
 
@@ -81,7 +84,7 @@ def _drawer(rng):
 def _pick_place_table(rng):
     block, _ = _parked(rng)
     a, b = _first(rng, lambda: (_uniform(rng, TABLE_REGION), _uniform(rng, TABLE_REGION)),
-                  lambda ab: np.linalg.norm(ab[0] - ab[1]) > 0.15
+                  lambda ab: np.linalg.norm(ab[0] - ab[1]) > MIN_GOAL_DISPLACEMENT
                   and min(np.linalg.norm(ab[0] - block[:2]), np.linalg.norm(ab[1] - block[:2])) > 0.07,
                   required="cube start and goal")
     start = _scene(rng, 0.0, block, _on_table(a, CUBE_HALF))
@@ -102,8 +105,7 @@ def _push_block_drawer(opening: bool):
         _, cube = _parked(rng)
         spot = BLOCK_BLOCKS_OPENING if opening else BLOCK_BLOCKS_CLOSING
         block = _on_table(spot + rng.uniform([-0.02, -0.004], [0.02, 0.004]), BLOCK_HALF)
-        aside = _on_table(np.array([rng.uniform(*BLOCK_PUSHED_ASIDE_X), block[1] + rng.uniform(-0.01, 0.01)]),
-                          BLOCK_HALF)
+        aside = _on_table(np.array([block[0] - rng.uniform(*BLOCK_PUSH_ASIDE), block[1]]), BLOCK_HALF)
         start = _scene(rng, drawer_fully(rng, not opening), block, cube)
         return start, _scene(rng, drawer_fully(rng, opening), aside, cube)
     return sample
