@@ -274,3 +274,49 @@ class BridgeController:
             dq = jac.T @ np.linalg.solve(jac @ jac.T + self.ik_damping * np.eye(6), err)
             q = np.clip(q + dq, self.limits[:, 0], self.limits[:, 1])
         return q, err_pos
+
+
+# ------------------------------------------------------------------------------------------------ arm alone
+def arm_scene_xml(timestep: float = 0.004) -> str:
+    """The arm on an empty table: what Bridge episodes are replayed on (their objects are not recorded)."""
+    arm = arm_mjcf()
+    return f"""
+<mujoco model="wx250s_alone">
+  {arm['compiler']}
+  <option timestep="{timestep}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <visual><quality shadowsize="0" offsamples="0"/><global offwidth="640" offheight="640"/></visual>
+  <default>{arm['default']}</default>
+  <worldbody>
+    <light pos="0.3 -0.2 1.2" dir="0 0.15 -1" directional="true" diffuse=".75 .75 .75" ambient=".35 .35 .35"/>
+    <geom name="table" type="box" size=".42 .42 .02" pos=".28 0 -.12" rgba=".62 .52 .4 1"/>
+    {arm['worldbody']}
+  </worldbody>
+  <actuator>{arm['actuator']}</actuator>
+  <equality>{arm['equality']}</equality>
+</mujoco>
+"""
+
+
+class SimulatedArm:
+    """A WidowX 250 alone, driven by Bridge actions at `1 / control_dt` Hz within the Bridge workspace.
+
+    The table sits 0.1 m below the base, under the workspace's lowest point (z = -0.1), so no target is unreachable
+    because of it."""
+
+    def __init__(self, control_dt: float = 0.2, workspace: np.ndarray = BRIDGE_WORKSPACE):
+        self.model = mujoco.MjModel.from_xml_string(arm_scene_xml())
+        self.data = mujoco.MjData(self.model)
+        self.controller = BridgeController(self.model, self.data, workspace=workspace)
+        self.substeps = max(1, round(control_dt / self.model.opt.timestep))
+
+    def reset(self, full_state: np.ndarray = BRIDGE_START_STATE) -> float:
+        """Put the arm at a Bridge `full_state` [x, y, z, roll, pitch, yaw, gripper]; returns the IK error."""
+        s = np.asarray(full_state, float)
+        mujoco.mj_resetData(self.model, self.data)
+        return self.controller.reset_to(s[:3], s[3:6], float(s[6]))
+
+    def step(self, action: np.ndarray) -> np.ndarray:
+        return self.controller.step(action, self.substeps)
+
+    def full_state(self) -> np.ndarray:
+        return self.controller.full_state()

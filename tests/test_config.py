@@ -59,7 +59,8 @@ def test_cli_error_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys):
 def test_help_lists_groups_options_and_keys(capsys):
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
-    for fragment in ("experiment=  default | paper | smoke", "algo=  mc_crl | prior_crl | stable_crl", "task=  drawer | pick_place_drawer",
+    for fragment in ("experiment=  default | paper | smoke", "algo=  mc_crl | prior_crl | stable_crl",
+                     "task=  drawer | pick_place_drawer",
                      "algo.bc_coef=0.05", "data.batch_size=2048", "trainer.max_steps="):
         assert fragment in out
     assert help_text() in out

@@ -1,4 +1,5 @@
-"""`crl` must not depend on `tasks/` (or MuJoCo): environments meet it through `task.module`."""
+"""One-way dependencies: `real_eval` -> `tasks` -> `crl`. `crl` imports neither (environments meet it through
+`task.module`), and `tasks` never imports `real_eval`."""
 
 import subprocess
 import sys
@@ -21,3 +22,13 @@ def test_no_crl_module_imports_tasks_statically():
         text = path.read_text()
         assert "import tasks" not in text and "from tasks" not in text, path
         assert "real_eval" not in text.replace("`real_eval/`", ""), path
+
+
+def test_tasks_never_import_real_eval():
+    from pathlib import Path
+
+    import tasks
+
+    for path in Path(tasks.__file__).parent.rglob("*.py"):
+        text = path.read_text()
+        assert "import real_eval" not in text and "from real_eval" not in text, path

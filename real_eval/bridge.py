@@ -1,0 +1,153 @@
+"""Readers for Bridge data (../shared/reference/bridge-format.md): the raw robot layout and the numpy layout.
+
+Both yield `Trajectory` records: frames resized to a square image size (128 by default; the numpy layout is
+already 128x128), the 7-D `full_state` per frame, the 7-D actions between frames and the language instruction.
+Pickles go through `real_eval.safe_pickle`; every problem raises a `TrajectoryError` naming the file.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from real_eval import safe_pickle
+
+LATENCY_FIX_DATE = _dt.date(2021, 7, 23)  # data recorded before this needs obs[1:], actions[:-1]
+_DATE = re.compile(r"(\d{4})-(\d{2})-(\d{2})_\d{2}-\d{2}-\d{2}")
+
+
+class TrajectoryError(ValueError):
+    """A trajectory that cannot be read; the message names the file and what was wrong."""
+
+
+@dataclass
+class Trajectory:
+    name: str  # where it came from (folder, or file and index)
+    images: np.ndarray  # (T + 1, S, S, 3) uint8
+    states: np.ndarray  # (T + 1, 7) float32: x, y, z, roll, pitch, yaw, gripper
+    actions: np.ndarray  # (T, 7) float32
+    language: str = ""
+
+    def __post_init__(self):
+        if not len(self.images) == len(self.states) == len(self.actions) + 1:
+            raise TrajectoryError(f"{self.name}: {len(self.images)} frames, {len(self.states)} states and "
+                                  f"{len(self.actions)} actions (expected T + 1, T + 1, T)")
+        if len(self.actions) < 1:
+            raise TrajectoryError(f"{self.name}: no actions")
+
+
+def resize(image: np.ndarray, size: int) -> np.ndarray:
+    """Full frame to size x size (no crop, as Bridge's own 128x128 conversion), bilinear."""
+    if image.shape[0] == image.shape[1] == size:
+        return image
+    return np.asarray(Image.fromarray(image).resize((size, size), Image.BILINEAR))
+
+
+def _recorded_on(folder: Path) -> _dt.date | None:
+    for part in reversed(folder.parts):
+        m = _DATE.fullmatch(part)
+        if m:
+            return _dt.date(*map(int, m.groups()))
+    return None
+
+
+def _language(folder: Path) -> str:
+    file = folder / "lang.txt"
+    if not file.is_file():
+        return ""
+    lines = [line.strip() for line in file.read_text(errors="replace").splitlines()]
+    return next((line for line in lines if line and "confidence" not in line), "")
+
+
+def _actions(policy_out, file: Path) -> np.ndarray:
+    """Both forms of policy_out.pkl: a list of dicts with 'actions', or (older data) a list of arrays."""
+    if not isinstance(policy_out, list | tuple):
+        raise TrajectoryError(f"{file}: expected a list of per-step entries, got {type(policy_out).__name__}")
+    rows = []
+    for t, entry in enumerate(policy_out):
+        value = entry.get("actions") if isinstance(entry, dict) else entry
+        row = np.asarray(value, dtype=np.float64).reshape(-1) if value is not None else np.zeros(0)
+        if row.shape != (7,):
+            raise TrajectoryError(f"{file}: step {t}: expected a 7-D action, got shape {row.shape}")
+        rows.append(row)
+    return np.array(rows, np.float32).reshape(-1, 7)
+
+
+def read_raw(folder: str | Path, image_size: int = 128, latency_shift: bool | None = None) -> Trajectory:
+    """One raw trajectory folder (`images0/im_{t}.jpg`, `obs_dict.pkl`, `policy_out.pkl`, optional `lang.txt`).
+
+    `latency_shift=None` applies Bridge's one-step shift when the folder's date is before 2021-07-23.
+    """
+    folder = Path(folder)
+    for name in ("obs_dict.pkl", "policy_out.pkl"):
+        if not (folder / name).is_file():
+            raise TrajectoryError(f"{folder / name}: missing")
+    try:
+        obs = safe_pickle.load(folder / "obs_dict.pkl")
+        policy_out = safe_pickle.load(folder / "policy_out.pkl")
+    except safe_pickle.pickle.UnpicklingError as exc:
+        raise TrajectoryError(str(exc)) from exc
+    if not isinstance(obs, dict) or "full_state" not in obs:
+        raise TrajectoryError(f"{folder / 'obs_dict.pkl'}: expected a dict with 'full_state'")
+    states = np.asarray(obs["full_state"], np.float64)
+    if states.ndim != 2 or states.shape[1] != 7:
+        raise TrajectoryError(f"{folder / 'obs_dict.pkl'}: full_state has shape {states.shape}, expected (T+1, 7)")
+    actions = _actions(policy_out, folder / "policy_out.pkl")
+    frames = sorted((folder / "images0").glob("im_*.jpg"), key=lambda p: int(p.stem.split("_")[1]))
+    if len(frames) != len(states):
+        raise TrajectoryError(f"{folder / 'images0'}: {len(frames)} frames for {len(states)} states")
+    images = []
+    for file in frames:
+        try:
+            with Image.open(file) as im:
+                images.append(resize(np.asarray(im.convert("RGB")), image_size))
+        except (OSError, ValueError) as exc:
+            raise TrajectoryError(f"{file}: unreadable JPEG ({exc})") from exc
+    images = np.stack(images)
+    shift = latency_shift if latency_shift is not None else (
+        (_recorded_on(folder) or LATENCY_FIX_DATE) < LATENCY_FIX_DATE)
+    if shift:  # the recorded observation lagged the action by one step
+        images, states, actions = images[1:], states[1:], actions[:-1]
+    return Trajectory(str(folder), images, states.astype(np.float32), actions, _language(folder))
+
+
+def find_raw(root: str | Path) -> list[Path]:
+    """Every trajectory folder below `root` (a folder holding `images0/` or `obs_dict.pkl`), sorted."""
+    root = Path(root)
+    found = {p.parent for p in root.rglob("obs_dict.pkl")} | {p.parent for p in root.rglob("images0")}
+    return sorted(found)
+
+
+def read_numpy(file: str | Path, image_size: int = 128) -> Iterator[Trajectory]:
+    """Trajectories of a numpy-layout file (`train/out.npy`, `val/out.npy`)."""
+    file = Path(file)
+    try:
+        data = safe_pickle.load_object_npy(file)
+    except safe_pickle.pickle.UnpicklingError as exc:
+        raise TrajectoryError(str(exc)) from exc
+    for i, traj in enumerate(np.asarray(data, dtype=object).reshape(-1)):
+        name = f"{file}[{i}]"
+        if not isinstance(traj, dict) or not {"observations", "next_observations", "actions"} <= set(traj):
+            raise TrajectoryError(f"{name}: expected a dict with observations, next_observations and actions")
+        obs, nxt = traj["observations"], traj["next_observations"]
+        if not obs or len(obs) != len(nxt) or len(obs) != len(traj["actions"]):
+            raise TrajectoryError(f"{name}: {len(obs)} observations, {len(nxt)} next_observations, "
+                                  f"{len(traj['actions'])} actions")
+        frames = [o["images0"] for o in obs] + [nxt[-1]["images0"]]
+        states = [o["state"] for o in obs] + [nxt[-1]["state"]]
+        language = traj.get("language") or [""]
+        yield Trajectory(name, np.stack([resize(np.asarray(f, np.uint8), image_size) for f in frames]),
+                         np.asarray(states, np.float32).reshape(-1, 7),
+                         np.asarray(traj["actions"], np.float32).reshape(-1, 7),
+                         str(language[0] if isinstance(language, list | tuple) else language))
+
+
+def find_numpy(root: str | Path) -> list[Path]:
+    root = Path(root)
+    return sorted(root.rglob("out.npy")) if root.is_dir() else [root]

@@ -1,0 +1,137 @@
+"""Convert Bridge data into the project's dataset format (crl/data/format.py).
+
+    python -m real_eval.convert src=<dir> out=<path> [format=raw|numpy] [image_size=128] [latency_shift=auto]
+                                [overwrite=true]
+
+A trajectory that cannot be read (corrupt JPEG, truncated or unsafe pickle, missing file, mismatched frame and
+action counts) is skipped and listed in the conversion report (`meta.json` -> `conversion`, and printed) instead of
+aborting the run. Re-running with the same source and settings finds the finished dataset and changes nothing;
+other settings are refused unless `overwrite=true`. Each Bridge trajectory of T actions becomes an episode of T + 1
+frames; the last frame's action is zero (the format never samples it as a transition).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from crl.data.format import DatasetError, DatasetWriter, open_dataset
+from real_eval.bridge import Trajectory, TrajectoryError, find_numpy, find_raw, read_numpy, read_raw
+
+ACTION_LOW = np.array([-0.05, -0.05, -0.05, -0.25, -0.25, -0.25, 0.0], np.float32)  # the robot's own clipping
+ACTION_HIGH = np.array([0.05, 0.05, 0.05, 0.25, 0.25, 0.25, 1.0], np.float32)
+USAGE = ("usage: python -m real_eval.convert src=<dir> out=<path> [format=raw|numpy] [image_size=128] "
+         "[latency_shift=auto|true|false] [overwrite=true]")
+
+
+def _fingerprint(files: list[Path]) -> str:
+    """Names, sizes and modification times of the source files: changes when the source does."""
+    h = hashlib.sha1()
+    for f in files:
+        st = f.stat()
+        h.update(f"{f}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()[:16]
+
+
+def _source_files(src: Path, fmt: str) -> list[Path]:
+    if fmt == "numpy":
+        return find_numpy(src)
+    return sorted(f for folder in find_raw(src) for f in folder.rglob("*") if f.is_file())
+
+
+def _trajectories(src: Path, fmt: str, image_size: int, shift: bool | None):
+    """(name, Trajectory or the error that skipped it)."""
+    if fmt == "numpy":
+        for file in find_numpy(src):
+            try:
+                yield from ((t.name, t) for t in read_numpy(file, image_size))
+            except TrajectoryError as exc:
+                yield str(file), exc
+    else:
+        for folder in find_raw(src):
+            try:
+                yield str(folder), read_raw(folder, image_size, shift)
+            except TrajectoryError as exc:
+                yield str(folder), exc
+
+
+def convert(src: str | Path, out: str | Path, fmt: str = "raw", image_size: int = 128,
+            latency_shift: bool | None = None, overwrite: bool = False, progress: bool = True) -> dict:
+    """Convert; returns the conversion report (converted count, skipped trajectories with reasons)."""
+    src, out = Path(src).expanduser().resolve(), Path(out).expanduser()
+    if fmt not in ("raw", "numpy"):
+        raise ValueError(f"format: expected raw or numpy, got {fmt!r}")
+    if not src.is_dir() and not (fmt == "numpy" and src.is_file()):
+        raise FileNotFoundError(f"src: {src} does not exist")
+    files = _source_files(src, fmt)
+    if not files:
+        raise FileNotFoundError(f"src: no Bridge {fmt} data under {src} (see ../shared/reference/bridge-format.md)")
+    settings = {"source": str(src), "format": fmt, "image_size": image_size, "latency_shift": latency_shift,
+                "fingerprint": _fingerprint(files)}
+    if out.exists() and not overwrite:
+        done = open_dataset(out).meta.get("collection", {})
+        if {k: done.get(k) for k in settings} == settings:
+            return done["conversion"] | {"unchanged": True}
+        raise FileExistsError(f"out: {out} holds a dataset converted from other data or settings; choose another "
+                              "out or pass overwrite=true")
+    report = {"converted": 0, "frames": 0, "skipped": []}
+    writer = DatasetWriter(out, task="bridge", image_size=image_size, state_dim=7, action_low=ACTION_LOW,
+                           action_high=ACTION_HIGH, collection=settings, overwrite=overwrite)
+    columns = (TextColumn("converting"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    try:
+        with Progress(*columns, disable=not progress, transient=True) as bar:
+            job = bar.add_task("convert", total=len(find_raw(src)) if fmt == "raw" else None)
+            for name, traj in _trajectories(src, fmt, image_size, latency_shift):
+                bar.advance(job)
+                if isinstance(traj, Exception):
+                    report["skipped"].append({"trajectory": name, "reason": str(traj)})
+                    continue
+                _add(writer, traj)
+                report["converted"] += 1
+                report["frames"] += len(traj.images)
+        if report["converted"] == 0:
+            raise DatasetError(f"src: none of the trajectories under {src} could be read: "
+                               + "; ".join(s["reason"] for s in report["skipped"][:3]))
+        writer.meta["collection"]["conversion"] = report
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return report
+
+
+def _add(writer: DatasetWriter, traj: Trajectory) -> None:
+    actions = np.concatenate([traj.actions, np.zeros((1, 7), np.float32)])
+    writer.add_episode(image=traj.images, state=traj.states, action=actions)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = dict(a.split("=", 1) for a in argv if "=" in a)
+        bad = [a for a in argv if "=" not in a] + sorted(set(args) - {"src", "out", "format", "image_size",
+                                                                      "latency_shift", "overwrite"})
+        if bad or not {"src", "out"} <= set(args):
+            raise ValueError(f"unknown or missing argument(s): {bad or ['src=', 'out=']}")
+        shift = {"auto": None, "true": True, "false": False}[args.get("latency_shift", "auto").lower()]
+        report = convert(args["src"], args["out"], args.get("format", "raw"), int(args.get("image_size", 128)),
+                         shift, args.get("overwrite", "false").lower() == "true")
+    except (ValueError, KeyError, FileNotFoundError, FileExistsError, DatasetError) as exc:
+        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
+        return 2
+    state = "already converted, unchanged" if report.get("unchanged") else "converted"
+    print(f"{args['out']}: {state}: {report['converted']} trajectories, {report['frames']} frames; "
+          f"{len(report['skipped'])} skipped")
+    for s in report["skipped"]:
+        print(f"  skipped {s['trajectory']}: {s['reason']}")
+    print(json.dumps({k: v for k, v in report.items() if k != "skipped"}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
