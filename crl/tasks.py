@@ -46,8 +46,8 @@ def collection_key(task_cfg: DictConfig) -> str:
     """A short hash of every setting that changes the collected data, naming its cache folder."""
     module = load_task(task_cfg)
     if callable(getattr(module, "collection_settings", None)):
-        settings = module.collection_settings(task_cfg)
-        return hashlib.sha1(json.dumps({"module": task_cfg.module, **settings}, sort_keys=True).encode()).hexdigest()[:10]
+        settings = {"module": task_cfg.module, **module.collection_settings(task_cfg)}
+        return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     settings: dict[str, Any] = {
         "name": task_cfg.name,
         "module": task_cfg.module,

@@ -12,7 +12,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 TABLETOP = ("drawer", "pick_place_table", "pick_place_drawer", "push_block_open_drawer", "push_block_close_drawer")
 ROBOSUITE = ("robosuite_lift", "robosuite_door", "robosuite_stack")
 # task name -> module implementing it (the crl.tasks protocol)
-TASKS = {"reach": "tasks.reach", **{t: "tasks.tabletop" for t in TABLETOP}, **{t: "tasks.robosuite_tasks" for t in ROBOSUITE}}
+TASKS = {"reach": "tasks.reach", **dict.fromkeys(TABLETOP, "tasks.tabletop"),
+         **dict.fromkeys(ROBOSUITE, "tasks.robosuite_tasks")}
 
 
 def make(name: str, obs: str = "image", image_size: int = 48, **kwargs: Any):
