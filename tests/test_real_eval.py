@@ -148,3 +148,29 @@ def test_synthetic_episodes_have_the_raw_layout_and_replay_within_millimetres(tm
     assert report["summary"]["episodes"] == 3
     assert report["summary"]["action_replay_max_error"] < 0.003
     assert json.dumps(report)  # serialisable as the CLI writes it
+
+
+def test_bridge_experiment_trains_then_offline_report_and_policy_replay(tmp_path):
+    """The README's Bridge flow on tiny synthetic data: train (task=bridge), offline report, replay with the policy."""
+    from crl.train import main as train_main
+    from real_eval.offline import main as offline_main
+    from real_eval.replay import main as replay_main
+
+    raw = synth(tmp_path / "raw", episodes=4, steps=10, image_size=64, seed=2)
+    data = tmp_path / "bridge"
+    convert(raw, data, image_size=64, progress=False)
+    run = tmp_path / "run"
+    assert train_main(["experiment=bridge", f"data.path={data}", f"run_dir={run}", "task.image_size=64",
+                       "trainer.max_steps=4", "trainer.val_every=4", "data.batch_size=8", "data.val_fraction=0.25",
+                       "eval.num_goals=2", "task.horizon=4", "eval.batch_envs=2", "logger=none",
+                       "trainer.progress_bar=false"]) == 0
+    ckpt = run / "checkpoints" / "last.ckpt"
+    assert offline_main([f"data={data}", f"ckpt={ckpt}", f"out={tmp_path / 'offline'}"]) == 0
+    report = json.loads((tmp_path / "offline" / "offline.json").read_text())
+    assert report["episodes"] == 1 and len(report["action_mae_per_dim"]) == 7
+    assert 0 <= report["binary_accuracy"] <= 1 and 1 <= report["goal_retrieval_mean_rank"] <= 1
+    assert (tmp_path / "offline" / "q_along_episodes.png").is_file() and (tmp_path / "offline" / "offline.md").is_file()
+    assert replay_main([f"data={raw}", f"ckpt={ckpt}", "image_size=64", f"out={tmp_path / 'replay.json'}"]) == 0
+    summary = json.loads((tmp_path / "replay.json").read_text())["summary"]
+    assert {"policy_mean_step_error", "policy_chained_goal_distance", "closed_loop_success"} <= set(summary)
+    assert offline_main([f"data={tmp_path / 'nowhere'}", f"ckpt={ckpt}"]) == 2
