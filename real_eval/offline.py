@@ -58,7 +58,7 @@ class Critic:
 
     @torch.no_grad()
     def phi(self, images: np.ndarray, actions: np.ndarray) -> torch.Tensor:
-        a = (torch.as_tensor(actions, device=self.device).float() - self.mean) / self.std
+        a = (torch.as_tensor(np.array(actions, np.float32), device=self.device) - self.mean) / self.std
         return self.net.phi_from_features(self.net.encode(self._img(images)), a)
 
     @torch.no_grad()

@@ -1,0 +1,118 @@
+"""Run one goal-reaching episode of a trained policy on a robot.
+
+    python -m real_eval.run adapter=sim|widowx|replay ckpt=<policy> goal_image=<png> [steps=120]
+                            [host=<robot host> port=5556] [data=<recorded episode folder>] [out=<dir>]
+                            [max_translation=0.05] [max_rotation=0.25]
+
+Safety: actions are clipped to the per-step limits and the workspace (`real_eval.robot.SafetyLimits`), the episode
+stops after `steps`, and Ctrl-C stops the robot before the program exits. `adapter=widowx` needs `host=` (opt-in);
+`adapter=replay` serves a recorded episode (`data=`) and compares the policy's actions with the recorded ones.
+Writes `<out>/episode.json` (actions proposed and sent, states) and `<out>/episode.gif`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+from PIL import Image
+
+from real_eval.robot import ReplayRobot, Robot, SafetyLimits, SafetyStop, SimRobot, WidowXClient
+
+USAGE = ("usage: python -m real_eval.run adapter=sim|widowx|replay ckpt=<policy> goal_image=<png> [steps=120] "
+         "[host=H port=5556] [data=<episode folder>] [out=<dir>] [max_translation=0.05] [max_rotation=0.25]")
+ARGS = {"adapter", "ckpt", "goal_image", "steps", "host", "port", "data", "out", "max_translation", "max_rotation",
+        "image_size"}
+
+
+def load_goal(path: str | Path, size: int) -> np.ndarray:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"goal_image: {path} does not exist")
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB").resize((size, size), Image.BILINEAR))
+
+
+def make_robot(args: dict[str, str], safety: SafetyLimits, image_size: int) -> Robot:
+    adapter = args.get("adapter")
+    if adapter == "sim":
+        return SimRobot(image_size, safety=safety)
+    if adapter == "replay":
+        if "data" not in args:
+            raise ValueError("adapter=replay needs data=<recorded episode folder>")
+        robot = ReplayRobot(args["data"], image_size, safety)
+        safety.max_steps = min(safety.max_steps, len(robot.traj.actions))  # no further than the recording
+        return robot
+    if adapter == "widowx":
+        if "host" not in args:
+            raise ValueError("adapter=widowx needs host= (and port=, default 5556): the robot is opt-in")
+        return WidowXClient(args["host"], int(args.get("port", 5556)), image_size, safety=safety)
+    raise ValueError(f"adapter: expected sim, widowx or replay, got {adapter!r}")
+
+
+def run_episode(robot: Robot, policy, goal: np.ndarray, steps: int) -> dict:
+    """Reset, then `steps` actions; Ctrl-C or a safety stop ends the episode with the robot stopped."""
+    record = {"proposed": [], "sent": [], "states": [], "frames": [], "stopped_by": None}
+    obs = robot.reset()
+    policy.reset(seed=0)
+    try:
+        for _ in range(steps):
+            record["frames"].append(obs["image"])
+            record["states"].append(np.asarray(obs["state"]).tolist())
+            action = np.asarray(policy.select_action(obs["image"], goal), np.float64)
+            record["proposed"].append(action.tolist())
+            record["sent"].append(robot.send_action(action).tolist())
+            obs = robot.get_observation()
+    except KeyboardInterrupt:
+        robot.stop()
+        record["stopped_by"] = "Ctrl-C"
+    except SafetyStop as exc:
+        robot.stop()
+        record["stopped_by"] = str(exc)
+    record["frames"].append(obs["image"])
+    record["states"].append(np.asarray(obs["state"]).tolist())
+    return record
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = dict(a.split("=", 1) for a in argv if "=" in a)
+        bad = [a for a in argv if "=" not in a] + sorted(set(args) - ARGS)
+        if bad or not {"adapter", "ckpt", "goal_image"} <= set(args):
+            raise ValueError(f"unknown or missing argument(s): {bad or ['adapter=', 'ckpt=', 'goal_image=']}")
+        from crl.policy import load_policy
+
+        policy = load_policy(args["ckpt"], sample=False)
+        size = int(args.get("image_size", policy.image_size[0]))
+        goal = load_goal(args["goal_image"], size)
+        steps = int(args.get("steps", 120))
+        safety = SafetyLimits(float(args.get("max_translation", 0.05)), float(args.get("max_rotation", 0.25)),
+                              max_steps=steps)
+        robot = make_robot(args, safety, size)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
+        return 2
+    out = Path(args.get("out", f"runs/robot-{args['adapter']}-{time.strftime('%Y%m%d-%H%M%S')}"))
+    out.mkdir(parents=True, exist_ok=True)
+    with robot:
+        record = run_episode(robot, policy, goal, min(steps, robot.safety.max_steps))
+    frames = record.pop("frames")
+    iio.imwrite(out / "episode.gif", np.stack([np.concatenate([f, goal], 1) for f in frames]), duration=200, loop=0)
+    proposed, sent = np.array(record["proposed"]), np.array(record["sent"])
+    record["clipped_steps"] = int(np.sum(np.any(np.abs(proposed - sent) > 1e-9, axis=1))) if len(sent) else 0
+    if isinstance(robot, ReplayRobot) and len(sent):
+        recorded = robot.traj.actions[:len(sent)]
+        record["action_mae_vs_recorded"] = np.abs(sent - recorded).mean(0).round(5).tolist()
+    (out / "episode.json").write_text(json.dumps(record, indent=1))
+    print(f"{out}: {len(sent)} steps sent ({record['clipped_steps']} clipped for safety)"
+          + (f"; stopped by {record['stopped_by']}" if record["stopped_by"] else ""))
+    return 130 if record["stopped_by"] == "Ctrl-C" else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
