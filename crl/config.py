@@ -44,6 +44,7 @@ class GoalSampling(str, Enum):
 
 class Encoder(str, Enum):
     cnn = "cnn"  # D1: the 3-layer CNN of the paper
+    resnet18 = "resnet18"  # torchvision ResNet-18, random init (the paper's ablation; the real-robot version)
 
 
 @dataclass

@@ -63,6 +63,25 @@ class ConvEncoder(nn.Module):
         return self.net(images)
 
 
+class ResNetEncoder(nn.Module):
+    """torchvision's ResNet-18 trunk (random init: nothing is downloaded), global-average-pooled to 512 features;
+    the first conv takes `in_channels` (6 for the actor's stacked observation and goal). The paper's ablation
+    (App. F) finds it overfits where the shallow CNN does not; the real-robot JAX version uses a ResNet."""
+
+    def __init__(self, in_channels: int):
+        super().__init__()
+        from torchvision.models import resnet18
+
+        net = resnet18(weights=None)
+        net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+        net.fc = nn.Identity()
+        self.net = net
+        self.out_dim = 512
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.net(images)
+
+
 def mlp(in_dim: int, width: int, depth: int, out_dim: int, layernorm: bool, final_init: float | None) -> nn.Sequential:
     """D1/D3: `depth` hidden layers of `width` units, Linear -> [LayerNorm] -> ReLU, then a linear head."""
     layers: list[nn.Module] = []
@@ -84,7 +103,7 @@ class ContrastiveCritic(nn.Module):
     logits[i, j, k] = phi_k(s_i, a_i) . psi_k(g_j), so the diagonal holds the positive pairs.
     """
 
-    def __init__(self, encoder: ConvEncoder, action_dim: int, repr_dim: int, width: int, depth: int,
+    def __init__(self, encoder: nn.Module, action_dim: int, repr_dim: int, width: int, depth: int,
                  layernorm: bool, final_init: float | None, num_heads: int):
         super().__init__()
         self.encoder = encoder  # shared by observation and goal, and by both twins
@@ -122,7 +141,7 @@ class ContrastiveCritic(nn.Module):
 class GaussianActor(nn.Module):
     """pi(a | s, g) = N(mu(s, g), std^2 I) with a fixed std; its own CNN over s and g stacked on channels."""
 
-    def __init__(self, encoder: ConvEncoder, action_dim: int, width: int, depth: int, layernorm: bool,
+    def __init__(self, encoder: nn.Module, action_dim: int, width: int, depth: int, layernorm: bool,
                  final_init: float | None, std: float):
         super().__init__()
         self.encoder = encoder
@@ -152,7 +171,9 @@ def build_networks(algo: Any, image_shape: tuple[int, int, int], action_dim: int
     if h != w:
         raise ValueError(f"images must be square, got {h}x{w}")
 
-    def cnn(in_channels: int) -> ConvEncoder:
+    def cnn(in_channels: int) -> nn.Module:
+        if str(getattr(algo.encoder, "value", algo.encoder)) == "resnet18":
+            return ResNetEncoder(in_channels)
         return ConvEncoder(in_channels, h, algo.cnn_channels, algo.cnn_kernels, algo.cnn_strides,
                            algo.cnn_paddings, algo.layernorm)
 

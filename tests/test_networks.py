@@ -61,3 +61,15 @@ def test_gaussian_log_prob_and_fixed_std():
     g = torch.Generator().manual_seed(0)
     samples = actor.sample(torch.zeros(20000, 1), g)
     assert samples.std().item() == pytest.approx(0.5, rel=0.03)
+
+
+def test_resnet_encoder_is_selectable_for_128px_bridge_images():
+    from crl.config import load_config
+    from crl.networks import ResNetEncoder, build_networks
+
+    cfg = load_config(["experiment=bridge", "algo.encoder=resnet18"])
+    actor, critic = build_networks(cfg.algo, (128, 128, 3), 7)
+    assert isinstance(actor.encoder, ResNetEncoder) and isinstance(critic.encoder, ResNetEncoder)
+    obs = torch.rand(2, 3, 128, 128)
+    assert actor(obs, obs).shape == (2, 7)
+    assert critic(obs, torch.zeros(2, 7), obs).shape == (2, 2)  # (B, twin heads)
