@@ -149,3 +149,31 @@ def test_run_cli_on_replay_and_sim_adapters(tmp_path):
     assert np.abs(np.array(record["sent"])[:, :3]).max() <= 0.001 + 1e-12
     assert (tmp_path / "sim" / "episode.gif").is_file()
     assert run_main(["adapter=widowx", f"ckpt={ckpt}", f"goal_image={goal}"]) == 2  # no host: refused
+
+
+def test_ctrl_c_stops_the_robot_before_the_episode_ends():
+    from real_eval.run import run_episode
+
+    class InterruptedPolicy:
+        calls = 0
+
+        def reset(self, seed=None):
+            pass
+
+        def select_action(self, image, goal):
+            self.calls += 1
+            if self.calls == 3:
+                raise KeyboardInterrupt
+            return np.array([0.01, 0, 0, 0, 0, 0, 1.0])
+
+    class Recording(SimRobot):
+        stops = 0
+
+        def stop(self):
+            self.stops += 1
+            super().stop()
+
+    with Recording(image_size=16) as robot:
+        record = run_episode(robot, InterruptedPolicy(), np.zeros((16, 16, 3), np.uint8), steps=10)
+        assert record["stopped_by"] == "Ctrl-C" and len(record["sent"]) == 2 and robot.stops == 1
+    assert robot.stops == 2  # and again on leaving the context
