@@ -54,7 +54,7 @@ class Critic:
         self.device = device
 
     def _img(self, images: np.ndarray) -> torch.Tensor:
-        return to_float_image(torch.as_tensor(np.ascontiguousarray(images), device=self.device))
+        return to_float_image(torch.as_tensor(np.array(images), device=self.device))  # memmaps are read-only
 
     @torch.no_grad()
     def phi(self, images: np.ndarray, actions: np.ndarray) -> torch.Tensor:

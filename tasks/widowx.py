@@ -113,7 +113,7 @@ def matrix_to_euler(rot: np.ndarray) -> np.ndarray:
     """Inverse of `euler_to_matrix`; at pitch = +-pi/2 (gimbal lock) roll is set to 0 and yaw carries the rest."""
     sp = -rot[2, 0]
     pitch = np.arcsin(np.clip(sp, -1.0, 1.0))
-    if abs(sp) < 1 - 1e-9:
+    if abs(sp) < 1 - 1e-6:  # within ~1.4 mrad of straight down, the split of roll and yaw is numerical noise
         return np.array([np.arctan2(rot[2, 1], rot[2, 2]), pitch, np.arctan2(rot[1, 0], rot[0, 0])])
     return np.array([0.0, pitch, np.arctan2(-rot[0, 1], rot[1, 1])])
 
