@@ -101,7 +101,7 @@ def test_make_by_name_and_unknown_names():
     obs, _ = e.reset(seed=0, options={"goal_index": 0})
     assert set(obs) == {"state", "goal_state"}
     e.close()
-    with pytest.raises(ValueError, match="unknown task 'nope'; valid tasks: reach"):
+    with pytest.raises(ValueError, match="unknown task 'nope'; valid tasks: drawer, .*reach"):
         tasks.make("nope")
     with pytest.raises(ValueError, match=r"unknown reach option\(s\) \['speed'\]"):
         ReachEnv(speed=2)
