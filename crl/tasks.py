@@ -42,6 +42,20 @@ def load_task(task_cfg: DictConfig) -> ModuleType:
     return module
 
 
+def goal_index(options: dict | None, num_goals: int) -> int | None:
+    """The evaluation goal a `reset(options=...)` asks for, or None (a random scene); errors say what is valid."""
+    options = options or {}
+    unknown = set(options) - {"goal_index"}
+    if unknown:
+        raise ValueError(f"reset options: unknown {sorted(unknown)}; valid: ['goal_index']")
+    if "goal_index" not in options:
+        return None
+    k = int(options["goal_index"])
+    if not 0 <= k < num_goals:
+        raise ValueError(f"goal_index {k} out of range [0, {num_goals})")
+    return k
+
+
 def collection_key(task_cfg: DictConfig) -> str:
     """A short hash of every setting that changes the collected data, naming its cache folder."""
     module = load_task(task_cfg)

@@ -21,6 +21,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 import tasks  # noqa: F401  (EGL before mujoco)
+from crl.tasks import goal_index
 from real_eval.convert import ACTION_HIGH, ACTION_LOW, convert
 from real_eval.synth import synth
 from tasks.tabletop import specs
@@ -84,13 +85,8 @@ class BridgeSimEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
-        if set(options) - {"goal_index"}:
-            raise ValueError(f"reset options: unknown {sorted(set(options) - {'goal_index'})}; valid: ['goal_index']")
-        if "goal_index" in options:
-            k = int(options["goal_index"])
-            if not 0 <= k < len(self.eval_set):
-                raise ValueError(f"goal_index {k} out of range [0, {len(self.eval_set)})")
+        k = goal_index(options, len(self.eval_set))
+        if k is not None:
             scene, goal = self.eval_set[k]
         else:
             scene, _ = specs.sample_data_scene(self.np_random)

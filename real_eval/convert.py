@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from crl.cli import flag, key_values
 from crl.data.format import DatasetError, DatasetWriter, open_dataset
 from real_eval.bridge import Trajectory, TrajectoryError, find_numpy, find_raw, read_numpy, read_raw
 
@@ -113,15 +114,14 @@ def _add(writer: DatasetWriter, traj: Trajectory) -> None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = dict(a.split("=", 1) for a in argv if "=" in a)
-        bad = [a for a in argv if "=" not in a] + sorted(set(args) - {"src", "out", "format", "image_size",
-                                                                      "latency_shift", "overwrite"})
-        if bad or not {"src", "out"} <= set(args):
-            raise ValueError(f"unknown or missing argument(s): {bad or ['src=', 'out=']}")
-        shift = {"auto": None, "true": True, "false": False}[args.get("latency_shift", "auto").lower()]
+        args = key_values(argv, {"src", "out", "format", "image_size", "latency_shift", "overwrite"},
+                          required=["src", "out"])
+        shift = args.get("latency_shift", "auto").lower()
+        if shift not in ("auto", "true", "false"):
+            raise ValueError(f"latency_shift: expected auto, true or false, got {shift!r}")
         report = convert(args["src"], args["out"], args.get("format", "raw"), int(args.get("image_size", 128)),
-                         shift, args.get("overwrite", "false").lower() == "true")
-    except (ValueError, KeyError, FileNotFoundError, FileExistsError, DatasetError) as exc:
+                         None if shift == "auto" else shift == "true", flag(args, "overwrite"))
+    except (ValueError, FileNotFoundError, FileExistsError, DatasetError) as exc:
         print(f"error: {exc}\n{USAGE}", file=sys.stderr)
         return 2
     state = "already converted, unchanged" if report.get("unchanged") else "converted"

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from crl.cli import key_values
 from crl.config import from_container
 from crl.data.format import DatasetError, open_dataset
 from crl.data.sampling import split_episodes
@@ -179,10 +180,7 @@ def write_report(report: dict, out: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = dict(a.split("=", 1) for a in argv if "=" in a)
-        bad = [a for a in argv if "=" not in a] + sorted(set(args) - {"data", "ckpt", "out", "episodes", "negatives"})
-        if bad or not {"data", "ckpt"} <= set(args):
-            raise ValueError(f"unknown or missing argument(s): {bad or ['data=', 'ckpt=']}")
+        args = key_values(argv, {"data", "ckpt", "out", "episodes", "negatives"}, required=["data", "ckpt"])
         if args.get("episodes", "val") not in ("val", "all"):
             raise ValueError(f"episodes: expected val or all, got {args['episodes']!r}")
         report = evaluate_offline(args["data"], args["ckpt"], args.get("episodes", "val"),

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import tasks  # noqa: F401  (EGL before mujoco)
+from crl.cli import key_values
 from real_eval.bridge import Trajectory, TrajectoryError, find_raw, read_raw
 from real_eval.synth import read_sim_state
 from tasks.widowx import SimulatedArm
@@ -125,10 +126,7 @@ def replay(data: str | Path, ckpt: str | None = None, image_size: int = 128) -> 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = dict(a.split("=", 1) for a in argv if "=" in a)
-        bad = [a for a in argv if "=" not in a] + sorted(set(args) - {"data", "ckpt", "out", "image_size"})
-        if bad or "data" not in args:
-            raise ValueError(f"unknown or missing argument(s): {bad or ['data=']}")
+        args = key_values(argv, {"data", "ckpt", "out", "image_size"}, required=["data"])
         report = replay(args["data"], args.get("ckpt"), int(args.get("image_size", 128)))
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}\n{USAGE}", file=sys.stderr)

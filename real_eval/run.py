@@ -21,6 +21,7 @@ import imageio.v3 as iio
 import numpy as np
 from PIL import Image
 
+from crl.cli import key_values
 from real_eval.robot import ReplayRobot, Robot, SafetyLimits, SafetyStop, SimRobot, WidowXClient
 
 USAGE = ("usage: python -m real_eval.run adapter=sim|widowx|replay ckpt=<policy> goal_image=<png> [steps=120] "
@@ -81,10 +82,7 @@ def run_episode(robot: Robot, policy, goal: np.ndarray, steps: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = dict(a.split("=", 1) for a in argv if "=" in a)
-        bad = [a for a in argv if "=" not in a] + sorted(set(args) - ARGS)
-        if bad or not {"adapter", "ckpt", "goal_image"} <= set(args):
-            raise ValueError(f"unknown or missing argument(s): {bad or ['adapter=', 'ckpt=', 'goal_image=']}")
+        args = key_values(argv, ARGS, required=["adapter", "ckpt", "goal_image"])
         from crl.policy import load_policy
 
         policy = load_policy(args["ckpt"], sample=False)

@@ -23,6 +23,7 @@ import numpy as np
 from PIL import Image
 
 import tasks  # noqa: F401  (EGL before mujoco)
+from crl.cli import flag, key_values
 from tasks.tabletop import specs
 from tasks.tabletop.env import TabletopEnv
 from tasks.tabletop.primitives import Pick, Place, PlanPolicy, Reach, random_arm
@@ -141,14 +142,10 @@ def read_sim_state(folder: str | Path) -> tuple[SceneState, SceneState] | None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = dict(a.split("=", 1) for a in argv if "=" in a)
-        bad = [a for a in argv if "=" not in a] + sorted(set(args) - {"out", "episodes", "steps", "image_size",
-                                                                      "seed", "overwrite"})
-        if bad or not {"out", "episodes"} <= set(args):
-            raise ValueError(f"unknown or missing argument(s): {bad or ['out=', 'episodes=']}")
+        args = key_values(argv, {"out", "episodes", "steps", "image_size", "seed", "overwrite"},
+                          required=["out", "episodes"])
         path = synth(args["out"], int(args["episodes"]), int(args.get("steps", 40)),
-                     int(args.get("image_size", 128)), int(args.get("seed", 0)),
-                     args.get("overwrite", "false").lower() == "true")
+                     int(args.get("image_size", 128)), int(args.get("seed", 0)), flag(args, "overwrite"))
     except (ValueError, FileExistsError) as exc:
         print(f"error: {exc}\n{USAGE}", file=sys.stderr)
         return 2

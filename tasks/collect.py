@@ -133,25 +133,16 @@ USAGE = ("usage: python -m tasks.collect task=<name|all> [transitions=N | episod
 _ARGS = {"task", "transitions", "episodes", "out", "workers", "image_size", "seed", "overwrite", "resume"}
 
 
-def _flag(args: dict[str, str], key: str) -> bool:
-    value = args.get(key, "false").lower()
-    if value not in ("true", "false"):
-        raise ValueError(f"{key}: expected true or false, got {value!r}")
-    return value == "true"
-
-
 def main(argv: list[str] | None = None) -> int:
+    from crl.cli import flag, key_values
     from crl.config import ConfigError, load_config
     from crl.data.format import DatasetError, open_dataset
     from crl.tasks import collection_key, dataset_path, load_task
 
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = dict(a.split("=", 1) for a in argv if "=" in a)
-        bad = [a for a in argv if "=" not in a] + sorted(set(args) - _ARGS)
-        if bad or "task" not in args:
-            raise ValueError(f"unknown or missing argument(s) {bad or ['task=']}; valid: {sorted(_ARGS)}")
-        overwrite, resume = _flag(args, "overwrite"), _flag(args, "resume")
+        args = key_values(argv, _ARGS, required=["task"])
+        overwrite, resume = flag(args, "overwrite"), flag(args, "resume")
         if overwrite and resume:
             raise ValueError("overwrite=true and resume=true exclude each other")
         name = "drawer" if args["task"] == "all" else args["task"]  # the five tabletop tasks share one dataset

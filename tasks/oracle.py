@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 import tasks
+from crl.cli import key_values
 from tasks.tabletop import TASK_NAMES
 from tasks.tabletop.env import TabletopEnv
 from tasks.tabletop.policies import Oracle
@@ -47,10 +48,10 @@ def run_oracle(task: str, goals: int = 50, horizon: int = 400) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv) if "=" in a)
-    unknown = set(args) - {"task", "goals", "horizon", "out"}
-    if unknown:
-        print(f"error: unknown argument(s) {sorted(unknown)}\n{USAGE}", file=sys.stderr)
+    try:
+        args = key_values(sys.argv[1:] if argv is None else argv, {"task", "goals", "horizon", "out"})
+    except ValueError as exc:
+        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
         return 2
     name = args.get("task", "all")
     names = TASK_NAMES if name == "all" else (name,)

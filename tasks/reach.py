@@ -16,7 +16,7 @@ import mujoco  # tasks/__init__.py has chosen the EGL backend
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from crl.tasks import collection_key
+from crl.tasks import collection_key, goal_index
 from tasks.collect import collect_dataset
 from tasks.rendering import offscreen_renderer
 
@@ -137,13 +137,10 @@ class ReachEnv(gym.Env):
     # ------------------------------------------------------------------------------------------ gymnasium
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
+        k = goal_index(options, len(self.eval_goals))
         mujoco.mj_resetData(self.model, self.data)
         w = self.options["workspace"]
-        if "goal_index" in options:
-            k = int(options["goal_index"])
-            if not 0 <= k < len(self.eval_goals):
-                raise ValueError(f"goal_index {k} out of range [0, {len(self.eval_goals)})")
+        if k is not None:
             start, goal = self.eval_starts[k], self.eval_goals[k]
         else:  # a random start and goal (data collection ignores the goal)
             start, goal = self.np_random.uniform(-w, w, 2), self.np_random.uniform(-w, w, 2)

@@ -14,6 +14,7 @@ import imageio.v3 as iio
 import numpy as np
 
 import tasks  # noqa: F401  (EGL before mujoco)
+from crl.cli import key_values
 from tasks.tabletop import TASK_NAMES, specs
 from tasks.tabletop.analysis import dataset_report
 from tasks.tabletop.env import DEFAULTS, TabletopEnv
@@ -113,9 +114,11 @@ def write_report(data: Path, oracle_rows: list[dict], out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv) if "=" in a)
-    if "data" not in args:
-        print("usage: python -m tasks.report data=<mixed dataset> [oracle=<json>] [out=docs]", file=sys.stderr)
+    try:
+        args = key_values(sys.argv[1:] if argv is None else argv, {"data", "oracle", "out"}, required=["data"])
+    except ValueError as exc:
+        print(f"error: {exc}\nusage: python -m tasks.report data=<mixed dataset> [oracle=<json>] [out=docs]",
+              file=sys.stderr)
         return 2
     rows = json.loads(Path(args["oracle"]).read_text()) if "oracle" in args else []
     print(write_report(Path(args["data"]), rows, Path(args.get("out", "docs"))))

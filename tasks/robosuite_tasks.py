@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from crl.tasks import collection_key
+from crl.tasks import collection_key, goal_index
 from tasks.collect import collect_dataset
 from tasks.rendering import offscreen_renderer
 
@@ -143,14 +143,8 @@ class RobosuiteGoalEnv(gym.Env):
     # ------------------------------------------------------------------------------------- gymnasium
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
-        unknown = set(options) - {"goal_index"}
-        if unknown:
-            raise ValueError(f"reset options: unknown {sorted(unknown)}; valid: ['goal_index']")
-        if "goal_index" in options:
-            k = int(options["goal_index"])
-            if not 0 <= k < self.num_eval_goals:
-                raise ValueError(f"goal_index {k} out of range [0, {self.num_eval_goals})")
+        k = goal_index(options, self.num_eval_goals)
+        if k is not None:
             self._seeded_reset([self.options["eval_seed"], k])
             self.goal_state, self.goal_image = self._make_goal(k)
         else:  # a fresh random scene (data collection): its goal is the scene itself

@@ -64,3 +64,14 @@ def test_help_lists_groups_options_and_keys(capsys):
                      "algo.bc_coef=0.05", "data.batch_size=2048", "trainer.max_steps="):
         assert fragment in out
     assert help_text() in out
+
+
+def test_key_value_command_lines_name_every_bad_argument():
+    from crl.cli import flag, key_values
+
+    assert key_values(["a=1", "b=x=y"], {"a", "b"}, required=["a"]) == {"a": "1", "b": "x=y"}
+    with pytest.raises(ValueError, match=r"unknown or malformed \['c=2', 'oops'\]; missing \['a='\]"):
+        key_values(["c=2", "oops"], {"a", "b"}, required=["a"])
+    assert flag({"x": "True"}, "x") and not flag({}, "x")
+    with pytest.raises(ValueError, match="x: expected true or false, got 'yes'"):
+        flag({"x": "yes"}, "x")

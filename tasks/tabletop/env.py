@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from crl.tasks import goal_index
 from tasks.tabletop import specs
 from tasks.tabletop.scene import STATE_DIM, Scene, SceneState
 
@@ -83,14 +84,8 @@ class TabletopEnv(gym.Env):
     # ------------------------------------------------------------------------------------------- gymnasium
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
-        unknown = set(options) - {"goal_index"}
-        if unknown:
-            raise ValueError(f"reset options: unknown {sorted(unknown)}; valid: ['goal_index']")
-        if "goal_index" in options:
-            k = int(options["goal_index"])
-            if not 0 <= k < len(self.eval_set):
-                raise ValueError(f"goal_index {k} out of range [0, {len(self.eval_set)})")
+        k = goal_index(options, len(self.eval_set))
+        if k is not None:
             if self.obs_mode == "image":
                 self.goal_image = self.goal_image_for(k)
             start, self.goal = self.eval_set[k]
