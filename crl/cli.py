@@ -1,4 +1,4 @@
-"""`key=value` command lines of the project's small tools (`tasks.*`, `real_eval.*`)."""
+"""`key=value` command lines of the small tools built on crl (data collection, conversion, replay, ...)."""
 
 from __future__ import annotations
 
