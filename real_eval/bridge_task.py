@@ -24,6 +24,7 @@ import tasks  # noqa: F401  (EGL before mujoco)
 from crl.tasks import goal_index
 from real_eval.convert import ACTION_HIGH, ACTION_LOW, convert
 from real_eval.synth import synth
+from tasks.spaces import goal_observation_space
 from tasks.tabletop import specs
 from tasks.tabletop.primitives import random_arm
 from tasks.tabletop.scene import TASK_WORKSPACE, Scene, SceneState
@@ -73,12 +74,7 @@ class BridgeSimEnv(gym.Env):
         self.scene.arm.workspace = WORKSPACE
         self.eval_set = evaluation_set(num_eval_goals, self.options)
         self.action_space = gym.spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
-        state = gym.spaces.Box(-np.inf, np.inf, (7,), np.float32)
-        spaces = {"state": state, "goal_state": state}
-        if obs == "image":
-            image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-            spaces |= {"image": image, "goal_image": image}
-        self.observation_space = gym.spaces.Dict(spaces)
+        self.observation_space = goal_observation_space(7, image_size, obs)
         self.goal_state = np.zeros(7, np.float32)
         self.goal_image = None
         self._t = 0

@@ -78,6 +78,15 @@ def episode_plan(seed: int, episode_length: int | tuple[int, int], episodes: int
     return [(s, n) for s, (_, n) in zip(seeds, plan, strict=True)]
 
 
+def episode_sizes(collect_cfg) -> dict[str, Any]:
+    """`collect_dataset`'s size arguments from a task's `collect` config: fixed or ranged lengths, and a number of
+    episodes or of transitions."""
+    c = collect_cfg
+    lengths = c.episode_length if c.episode_length_max is None else (c.episode_length, c.episode_length_max)
+    size = {"transitions": c.transitions} if c.transitions else {"episodes": c.episodes}
+    return {"episode_length": lengths, **size}
+
+
 def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, policy_factory: PolicyFactory,
                     episode_length: int | tuple[int, int], seed: int, workers: int, collection: dict,
                     episodes: int | None = None, transitions: int | None = None,

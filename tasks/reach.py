@@ -8,6 +8,7 @@ success is judged on state: the fingertip within `success_threshold` of the goal
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +18,9 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from crl.tasks import collection_key, goal_index
-from tasks.collect import collect_dataset
+from tasks.collect import collect_dataset, episode_sizes
 from tasks.rendering import offscreen_renderer
+from tasks.spaces import goal_observation_space
 
 DEFAULTS = {
     "max_delta": 0.02,  # metres per step and axis at |action| = 1
@@ -100,12 +102,7 @@ class ReachEnv(gym.Env):
         self.camera = self.model.camera("top").id
         self.eval_starts, self.eval_goals = evaluation_goals(num_eval_goals, self.options)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-        image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        state = gym.spaces.Box(-np.inf, np.inf, (4,), np.float32)
-        spaces = {"state": state, "goal_state": state}
-        if obs == "image":
-            spaces |= {"image": image, "goal_image": image}
-        self.observation_space = gym.spaces.Dict(spaces)
+        self.observation_space = goal_observation_space(4, image_size, obs)
         self._goal_xy = np.zeros(2)
         self._goal_image = np.zeros((image_size, image_size, 3), np.uint8)
         self._t = 0
@@ -195,28 +192,12 @@ def make_env(task_cfg: DictConfig, obs: str = "image") -> ReachEnv:
     return ReachEnv(task_cfg.image_size, task_cfg.horizon, task_cfg.num_eval_goals, obs, **task_options(task_cfg))
 
 
-class _EnvFactory:  # picklable for spawned workers
-    def __init__(self, image_size: int, options: dict):
-        self.image_size, self.options = image_size, options
-
-    def __call__(self) -> ReachEnv:
-        return ReachEnv(self.image_size, **self.options)
-
-
-class _PolicyFactory:
-    def __init__(self, noise: float):
-        self.noise = noise
-
-    def __call__(self) -> ScriptedReacher:
-        return ScriptedReacher(self.noise)
-
-
 def collect(task_cfg: DictConfig, out: str | Path, overwrite: bool = False, progress: bool = True) -> Path:
     c = task_cfg.collect
     options = task_options(task_cfg)
     return collect_dataset(
-        out, task=task_cfg.name, env_factory=_EnvFactory(task_cfg.image_size, options),
-        policy_factory=_PolicyFactory(c.action_noise), episodes=c.episodes, episode_length=c.episode_length,
+        out, task=task_cfg.name, env_factory=functools.partial(ReachEnv, task_cfg.image_size, **options),
+        policy_factory=functools.partial(ScriptedReacher, c.action_noise), **episode_sizes(c),
         seed=c.seed, workers=c.workers, overwrite=overwrite, progress=progress,
         collection={"policy": "ScriptedReacher", "key": collection_key(task_cfg),
                     **OmegaConf.to_container(c, resolve=True), "options": options},

@@ -16,6 +16,7 @@ Actions are robosuite's 7-D `[dx, dy, dz, drx, dry, drz, gripper]` in [-1, 1] (O
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +25,9 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from crl.tasks import collection_key, goal_index
-from tasks.collect import collect_dataset
+from tasks.collect import collect_dataset, episode_sizes
 from tasks.rendering import offscreen_renderer
+from tasks.spaces import goal_observation_space
 
 SUITE_ENVS = {"robosuite_lift": "Lift", "robosuite_door": "Door", "robosuite_stack": "Stack"}
 DEFAULTS: dict[str, Any] = {
@@ -79,12 +81,7 @@ class RobosuiteGoalEnv(gym.Env):
         self.robot_base = np.array(self.data.xpos[self.model.body(self.robot.robot_model.root_body).id])
         state_dim = len(self._state())
         self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
-        state = gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)
-        spaces = {"state": state, "goal_state": state}
-        if obs == "image":
-            image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-            spaces |= {"image": image, "goal_image": image}
-        self.observation_space = gym.spaces.Dict(spaces)
+        self.observation_space = goal_observation_space(state_dim, image_size, obs)
         self.goal_state = np.zeros(state_dim, np.float32)
         self.goal_image = np.zeros((image_size, image_size, 3), np.uint8)
         self._t = 0
@@ -284,30 +281,14 @@ def make_env(task_cfg: DictConfig, obs: str = "image") -> RobosuiteGoalEnv:
                             **task_options(task_cfg))
 
 
-class _EnvFactory:
-    def __init__(self, task: str, image_size: int, options: dict):
-        self.task, self.image_size, self.options = task, image_size, options
-
-    def __call__(self) -> RobosuiteGoalEnv:
-        return RobosuiteGoalEnv(self.task, "image", self.image_size, **self.options)
-
-
-class _PolicyFactory:
-    def __init__(self, noise: float):
-        self.noise = noise
-
-    def __call__(self) -> NoisySolverPolicy:
-        return NoisySolverPolicy(self.noise)
-
-
 def collect(task_cfg: DictConfig, out: str | Path, overwrite: bool = False, progress: bool = True) -> Path:
     c = task_cfg.collect
-    lengths = c.episode_length if c.episode_length_max is None else (c.episode_length, c.episode_length_max)
-    size = {"transitions": c.transitions} if c.transitions else {"episodes": c.episodes}
-    return collect_dataset(
-        out, task=task_cfg.name, env_factory=_EnvFactory(task_cfg.name, task_cfg.image_size, task_options(task_cfg)),
-        policy_factory=_PolicyFactory(c.action_noise), episode_length=lengths, seed=c.seed, workers=c.workers,
-        overwrite=overwrite, progress=progress, **size,
+    return collect_dataset(  # partials of module-level classes: picklable for the spawned workers
+        out, task=task_cfg.name,
+        env_factory=functools.partial(RobosuiteGoalEnv, task_cfg.name, "image", task_cfg.image_size,
+                                      **task_options(task_cfg)),
+        policy_factory=functools.partial(NoisySolverPolicy, c.action_noise), seed=c.seed, workers=c.workers,
+        overwrite=overwrite, progress=progress, **episode_sizes(c),
         collection={"policy": "NoisySolverPolicy", "key": collection_key(task_cfg),
                     **OmegaConf.to_container(c, resolve=True), "options": task_options(task_cfg)},
     )

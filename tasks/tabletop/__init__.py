@@ -8,13 +8,14 @@ config selects the evaluation goals and success rule (`specs`).
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
 from crl.tasks import collection_key
-from tasks.collect import collect_dataset
+from tasks.collect import collect_dataset, episode_sizes
 from tasks.tabletop.env import DEFAULTS, TabletopEnv, check_options
 from tasks.tabletop.policies import MixedDataPolicy
 from tasks.tabletop.specs import TASK_NAMES
@@ -41,31 +42,14 @@ def collection_settings(task_cfg: DictConfig) -> dict[str, Any]:
             "options": {k: options[k] for k in DATA_OPTIONS}}
 
 
-class _EnvFactory:  # picklable for spawned workers
-    def __init__(self, image_size: int, options: dict):
-        self.image_size, self.options = image_size, options
-
-    def __call__(self) -> TabletopEnv:
-        return TabletopEnv("drawer", "image", self.image_size, **self.options)
-
-
-class _PolicyFactory:
-    def __init__(self, noise: float):
-        self.noise = noise
-
-    def __call__(self) -> MixedDataPolicy:
-        return MixedDataPolicy(self.noise)
-
-
 def collect(task_cfg: DictConfig, out: str | Path, overwrite: bool = False, progress: bool = True) -> Path:
     c = task_cfg.collect
     options = {k: v for k, v in task_options(task_cfg).items() if k in DATA_OPTIONS}
-    lengths = c.episode_length if c.episode_length_max is None else (c.episode_length, c.episode_length_max)
-    size = {"transitions": c.transitions} if c.transitions else {"episodes": c.episodes}
-    return collect_dataset(
-        out, task="tabletop-mixed", env_factory=_EnvFactory(task_cfg.image_size, options),
-        policy_factory=_PolicyFactory(c.action_noise), episode_length=lengths, seed=c.seed, workers=c.workers,
-        overwrite=overwrite, progress=progress, **size,
+    return collect_dataset(  # partials of module-level classes: picklable for the spawned workers
+        out, task="tabletop-mixed",
+        env_factory=functools.partial(TabletopEnv, "drawer", "image", task_cfg.image_size, **options),
+        policy_factory=functools.partial(MixedDataPolicy, c.action_noise), seed=c.seed, workers=c.workers,
+        overwrite=overwrite, progress=progress, **episode_sizes(c),
         collection={"policy": "MixedDataPolicy", "key": collection_key(task_cfg), **collection_settings(task_cfg)},
     )
 

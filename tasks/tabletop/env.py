@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from crl.tasks import goal_index
+from tasks.spaces import goal_observation_space
 from tasks.tabletop import specs
 from tasks.tabletop.scene import STATE_DIM, Scene, SceneState
 
@@ -57,12 +58,7 @@ class TabletopEnv(gym.Env):
         self.eval_set = specs.evaluation_set(task, num_eval_goals, self.options["eval_seed"])
         self._goal_images: dict[int, np.ndarray] = {}
         self.action_space = gym.spaces.Box(-1.0, 1.0, (5,), np.float32)
-        state = gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)
-        spaces = {"state": state, "goal_state": state}
-        if obs == "image":
-            image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-            spaces |= {"image": image, "goal_image": image}
-        self.observation_space = gym.spaces.Dict(spaces)
+        self.observation_space = goal_observation_space(STATE_DIM, image_size, obs)
         self.goal: SceneState | None = None
         self.goal_image = None
         self.cube_in_hand = False
