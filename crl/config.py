@@ -3,10 +3,13 @@
 The schema below is the single source of truth for every setting and its default; the YAML files in `conf/`
 hold only differences. A run is composed as
 
-    schema defaults  <-  algo/<name>.yaml  <-  task/<name>.yaml  <-  experiment/<name>.yaml  <-  key=value overrides
+    schema defaults  <-  algo/<name>.yaml  <-  task/<name>.yaml  <-  perf/<name>.yaml  <-  experiment/<name>.yaml
+                     <-  key=value overrides
 
-where the experiment file may choose the algo and task (its `defaults:` entry) and the command line may choose all
-three groups (`algo=mc_crl task=reach experiment=smoke`). Every paper design decision (D1-D5) is a value here.
+where the experiment file may choose the algo, task and perf options (its `defaults:` entry) and the command line
+may choose all four groups (`algo=mc_crl task=reach perf=fast experiment=smoke`). algo/ and task/ files hold the
+keys of their node; a perf/ file holds top-level keys (`perf:` and `trainer.precision`), since the fast path spans
+nodes. Every paper design decision (D1-D5) is a value here.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from typing import Any
 from omegaconf import II, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-GROUPS = ("experiment", "algo", "task")
+GROUPS = ("experiment", "algo", "task", "perf")
 DEFAULT_EXPERIMENT = "default"
 
 
@@ -40,6 +43,32 @@ class CriticObjective(str, Enum):
 class GoalSampling(str, Enum):
     geometric = "geometric"  # truncated geometric over the episode's future (simulation code)
     uniform = "uniform"  # uniform over the episode's future (real-robot code)
+
+
+class CriticLayerNorm(str, Enum):
+    rlkit = "rlkit"  # the authors' critic MLPs: (x - mean) / (std + 1e-6) + bias, none after the last hidden layer
+    torch = "torch"  # nn.LayerNorm (gain and bias) after every hidden layer
+
+
+class HiddenInit(str, Enum):
+    xavier_relu = "xavier_relu"  # xavier-uniform with ReLU gain, bias 0 (the authors' critic)
+    torch = "torch"  # PyTorch's default Linear init
+
+
+class MCReduction(str, Enum):
+    mean = "mean"  # the authors': the weighted B x B BCE matrix averaged over all B^2 entries
+    row_sum = "row_sum"  # summed over each row, averaged over rows: B times larger
+
+
+class Observation(str, Enum):
+    image = "image"  # pixels (the paper)
+    state = "state"  # the simulator's low-dimensional state: small MLP encoders instead of the CNN
+
+
+class AdamImpl(str, Enum):
+    default = "default"  # torch's choice for the device
+    foreach = "foreach"  # one kernel per group of tensors
+    fused = "fused"  # one fused kernel
 
 
 class Encoder(str, Enum):
@@ -62,9 +91,19 @@ class AlgoConfig:
     cnn_paddings: list[int] = doc(lambda: [2, 1, 1], "D1: paddings", factory=True)
     mlp_width: int = doc(1024, "D1: hidden units per MLP layer (critic and actor)")
     mlp_depth: int = doc(4, "D1: hidden layers per MLP")
-    layernorm: bool = doc(True, "D3: LayerNorm before every non-linearity of the CNN and the MLPs")
+    layernorm: bool = doc(True, "D3: LayerNorm in the CNN (over C, H, W, after each conv) and the MLPs")
+    critic_layernorm: CriticLayerNorm = doc(CriticLayerNorm.rlkit, "D3 in the critic MLPs: rlkit (the authors': "
+                                            "no gain, eps on the std, none after the last hidden layer) or torch")
+    critic_hidden_init: HiddenInit = doc(HiddenInit.xavier_relu, "critic MLP hidden layers: xavier_relu (the "
+                                         "authors') or torch (PyTorch's default)")
     critic_final_init: float | None = doc(1e-12, "D4: final phi/psi weights ~ Unif[-r, r]; null = default init")
-    actor_final_init: float | None = doc(1e-3, "final actor-mean weights ~ Unif[-r, r]; null = default init")
+    actor_hidden_init: float | None = doc(1e-3, "actor MLP hidden weights and biases ~ Unif[-r, r] (the authors'); "
+                                          "null = PyTorch's default")
+    actor_final_init: float | None = doc(1e-3, "final actor-mean weights and biases ~ Unif[-r, r]; null = default")
+    state_encoder: list[int] = doc(lambda: [256, 256], "task.obs=state: hidden widths of the MLP encoders that "
+                                   "replace the CNN", factory=True)
+    mc_reduction: MCReduction = doc(MCReduction.mean, "Eq. 2's loss over the B x B pairs: mean (the authors') or "
+                                    "row_sum")
     augment_prob: float = doc(0.5, "D5: probability (one coin per batch) of random-crop on the BC inputs")
     augment_pad: int = doc(4, "D5: replicate padding of the random crop, in pixels")
     policy_std: float = doc(0.15, "fixed standard deviation of the Gaussian policy")
@@ -89,6 +128,7 @@ class CollectConfig:
 class TaskConfig:
     name: str = doc("reach", "task name (also names the cached dataset)")
     module: str = doc("tasks.reach", "importable module implementing the crl.tasks protocol")
+    obs: Observation = doc(Observation.image, "what the agent observes: image or state (tasks that offer it)")
     image_size: int = doc(48, "height = width of observation and goal images")
     horizon: int = doc(50, "steps per evaluation episode")
     num_eval_goals: int = doc(50, "size of the task's fixed evaluation-goal set")
@@ -133,6 +173,15 @@ class EvalConfig:
 
 
 @dataclass
+class PerfConfig:
+    share_encodings: bool = doc(False, "the critic encodes s (and g for mc) once for both losses (exact)")
+    channels_last: bool = doc(False, "NHWC memory format for the convolutions")
+    compile: bool = doc(False, "torch.compile each encoder and MLP head")
+    adam: AdamImpl = doc(AdamImpl.default, "Adam implementation: default, foreach or fused")
+    threads: int | None = doc(None, "torch intra-op threads; null = torch's default (one per core)")
+
+
+@dataclass
 class Config:
     experiment: str = doc(DEFAULT_EXPERIMENT, "experiment preset (conf/experiment/)")
     seed: int = doc(0, "seed of initialisation, sampling and augmentation")
@@ -145,6 +194,7 @@ class Config:
     data: DataConfig = doc(DataConfig, "offline data and sampling", factory=True)
     trainer: TrainerConfig = doc(TrainerConfig, "training loop", factory=True)
     eval: EvalConfig = doc(EvalConfig, "evaluation rollouts", factory=True)
+    perf: PerfConfig = doc(PerfConfig, "how fast a step runs (conf/perf/)", factory=True)
 
 
 class ConfigError(ValueError):
@@ -250,16 +300,18 @@ def load_config(argv: list[str] | None = None) -> DictConfig:
     experiment_name = groups.get("experiment", DEFAULT_EXPERIMENT)
     experiment = _read_yaml(_group_file("experiment", experiment_name))
     chosen = dict(OmegaConf.to_container(experiment.pop("defaults", OmegaConf.create({}))))
-    unknown = set(chosen) - {"algo", "task"}
+    unknown = set(chosen) - {"algo", "task", "perf"}
     if unknown:
-        raise ConfigError(f"experiment '{experiment_name}': defaults may choose algo and task, not {sorted(unknown)}")
+        raise ConfigError(f"experiment '{experiment_name}': defaults may choose algo, task and perf, not "
+                          f"{sorted(unknown)}")
     chosen.update({k: v for k, v in groups.items() if k != "experiment"})
 
     cfg = OmegaConf.structured(Config)
-    for group in ("algo", "task"):
+    for group in ("algo", "task", "perf"):
         if group in chosen:
             path = _group_file(group, chosen[group])
-            cfg = _merge(cfg, {group: _read_yaml(path)}, str(path))
+            node = _read_yaml(path)
+            cfg = _merge(cfg, node if group == "perf" else {group: node}, str(path))
     cfg = _merge(cfg, experiment, str(_group_file("experiment", experiment_name)))
     cfg.experiment = experiment_name
     return apply_overrides(cfg, dotted)
@@ -316,6 +368,8 @@ def validate(cfg: DictConfig) -> None:
         (cfg.eval.every >= 0, "eval.every", "a non-negative integer"),
         (cfg.eval.batch_envs >= 1, "eval.batch_envs", "a positive integer"),
         (cfg.task.image_size >= 8, "task.image_size", "at least 8 pixels"),
+        (cfg.perf.threads is None or cfg.perf.threads >= 1, "perf.threads", "a positive integer or null"),
+        (all(w >= 1 for w in a.state_encoder), "algo.state_encoder", "a list of positive layer widths"),
         (cfg.logger in ("tensorboard", "wandb", "none"), "logger", "one of tensorboard, wandb, none"),
     ]
     for ok, key, expected in checks:

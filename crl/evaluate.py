@@ -50,8 +50,13 @@ class EvalResult:
                 "success": [bool(s) for s in self.success], "final_distance": self.final_distance}
 
 
-def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record: set[int] = frozenset()) -> EvalResult:
-    """Run one episode per goal index, `len(envs)` at a time; success is `info["success"]` at the final step."""
+def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record: set[int] = frozenset(),
+            observation: str | None = None) -> EvalResult:
+    """Run one episode per goal index, `len(envs)` at a time; success is `info["success"]` at the final step.
+
+    The policy sees `obs[observation]` and `obs["goal_" + observation]` ("image" unless the policy says otherwise);
+    recorded goals keep their (observation image | goal image) frames when the environment renders images."""
+    key = observation or getattr(policy, "observation", "image")
     success: list[bool] = []
     distance: list[float | None] = []
     videos: dict[int, np.ndarray] = {}
@@ -65,10 +70,9 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
         infos: list[dict] = [{} for _ in chunk]
         while not all(done):
             for i, k in enumerate(chunk):
-                if k in frames:
+                if k in frames and "image" in obs[i]:
                     frames[k].append(np.concatenate([obs[i]["image"], obs[i]["goal_image"]], axis=1))
-            images = np.stack([o["image"] for o in obs])
-            actions = policy.select_action(images, np.stack([o["goal_image"] for o in obs]))
+            actions = policy.select_action(np.stack([o[key] for o in obs]), np.stack([o[f"goal_{key}"] for o in obs]))
             for i, env in enumerate(active):
                 if done[i]:
                     continue
@@ -76,7 +80,7 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
                 done[i] = terminated or truncated
         success += [bool(info["success"]) for info in infos]
         distance += [info.get("distance") for info in infos]
-        videos |= {k: np.stack(v) for k, v in frames.items()}
+        videos |= {k: np.stack(v) for k, v in frames.items() if v}
     return EvalResult(success, distance, videos)
 
 
@@ -107,7 +111,8 @@ def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_bas
         if baseline:
             space = envs[0].action_space
             report["random_policy"] = rollout(RandomPolicy(space.low, space.high, eval_cfg.seed), envs, goals,
-                                              eval_cfg.seed).summary()
+                                              eval_cfg.seed, observation=getattr(policy, "observation", None)
+                                              ).summary()
     finally:
         if own_envs:
             for env in envs:

@@ -19,6 +19,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -44,10 +45,10 @@ class _SampledGraph(_MeanGraph):
 
 
 def _example_inputs(policy: Policy, batch: int, sample: bool) -> tuple[torch.Tensor, ...]:
-    h, w = policy.image_size
-    g = torch.Generator().manual_seed(0)
-    images = [torch.randint(0, 256, (batch, h, w, 3), dtype=torch.uint8, generator=g) for _ in range(2)]
-    return (*images, torch.randn(batch, policy.action_dim, generator=g)) if sample else tuple(images)
+    rng = np.random.default_rng(0)
+    inputs = [torch.from_numpy(np.stack([policy.example_input(rng) for _ in range(batch)])) for _ in range(2)]
+    noise = torch.from_numpy(rng.standard_normal((batch, policy.action_dim)).astype(np.float32))
+    return (*inputs, noise) if sample else tuple(inputs)
 
 
 def _write_torchscript(graph: nn.Module, inputs: tuple, path: Path) -> None:
@@ -102,9 +103,12 @@ def artifact_metadata(fmt: str, sample: bool, policy: Policy, checkpoint: dict, 
         "format": fmt,
         "version": crl.__version__,
         "torch_version": torch.__version__,
-        "image_size": list(policy.image_size),
-        "image_dtype": "uint8",
-        "inputs": ["obs (B, H, W, 3) uint8", "goal (B, H, W, 3) uint8"] + (["noise (B, A) float32"] if sample else []),
+        "observation": policy.observation,
+        "obs_shape": list(policy.obs_shape),
+        **({"image_size": list(policy.image_size), "image_dtype": "uint8"} if policy.images else {}),
+        "inputs": ([f"obs (B, {', '.join(map(str, policy.obs_shape))}) {'uint8' if policy.images else 'float32'}",
+                    f"goal (B, {', '.join(map(str, policy.obs_shape))}) {'uint8' if policy.images else 'float32'}"]
+                   + (["noise (B, A) float32"] if sample else [])),
         "output": "action (B, A) float32",
         "action_dim": policy.action_dim,
         "action_low": head.action_low.tolist(),

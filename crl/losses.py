@@ -18,7 +18,7 @@ def td_importance_weight(target_logits: torch.Tensor, max_weight: float) -> torc
     before the ratio. sigma(x) / (1 - sigma(x)) = exp(x) exactly, and exp is stable where sigma saturates.
     Crucial: the weight is a constant of the critic update (no gradient flows through it).
     """
-    min_logit = target_logits.min(dim=-1).values
+    min_logit = target_logits.float().min(dim=-1).values
     return torch.exp(min_logit).clamp(0.0, max_weight).detach()
 
 
@@ -31,7 +31,8 @@ def td_critic_loss(logits_pos: torch.Tensor, logits_neg: torch.Tensor, weight: t
     with the positive goal s' the next observation and the negative goal g another sample's next observation.
     logits_pos, logits_neg: (B, K); weight: (B,) from `td_importance_weight`. Mean over samples and heads.
     """
-    w = weight.detach().unsqueeze(-1)  # (B, 1), broadcast over heads
+    logits_pos, logits_neg = logits_pos.float(), logits_neg.float()  # losses in fp32 under bf16 autocast
+    w = weight.detach().float().unsqueeze(-1)  # (B, 1), broadcast over heads
     loss_pos = (1 - discount) * F.binary_cross_entropy_with_logits(logits_pos, torch.ones_like(logits_pos),
                                                                    reduction="none")
     loss_neg_as_pos = discount * w * F.binary_cross_entropy_with_logits(logits_neg, torch.ones_like(logits_neg),
@@ -41,20 +42,26 @@ def td_critic_loss(logits_pos: torch.Tensor, logits_neg: torch.Tensor, weight: t
     return loss, {"critic/importance_weight": weight.mean().detach()}
 
 
-def mc_critic_loss(logits: torch.Tensor) -> tuple[torch.Tensor, Metrics]:
+def mc_critic_loss(logits: torch.Tensor, reduction: str = "mean") -> tuple[torch.Tensor, Metrics]:
     """Monte-Carlo NCE-binary critic loss (paper Eq. 2), minimised.
 
     logits: (B, B, K), logits[i, j] = f(s_i, a_i, g_j); (B, B): one positive on the diagonal (the relabelled future
-    goal of sample i), B-1 negatives per row (other samples' goals). Per row, the positive term counts once and the
-    B-1 negative terms are weighted 1/(B-1), so positives and negatives balance:
+    goal of sample i), B-1 negatives per row (other samples' goals). The positive term counts once and each of the
+    B-1 negative terms is weighted 1/(B-1), so positives and negatives balance; heads are averaged:
 
-        loss = mean_i [ BCE(l_ii, 1) + 1/(B-1) * sum_{j != i} BCE(l_ij, 0) ]    (averaged over heads)
+        mean:     loss = 1/B^2 sum_i [ BCE(l_ii, 1) + 1/(B-1) sum_{j != i} BCE(l_ij, 0) ]   (the authors' code)
+        row_sum:  loss = 1/B   sum_i [ ... ]                                               (B times larger)
+
+    Computed in fp32 whatever the logits' dtype: 1/(B-1) and the B^2 sum lose their low bits in bf16.
     """
+    if reduction not in ("mean", "row_sum"):
+        raise ValueError(f"mc_critic_loss: reduction must be 'mean' or 'row_sum', got {reduction!r}")
+    logits = logits.float()
     batch = logits.shape[0]
-    eye = torch.eye(batch, device=logits.device, dtype=logits.dtype).unsqueeze(-1).expand_as(logits)
+    eye = torch.eye(batch, device=logits.device).unsqueeze(-1).expand_as(logits)
     bce = F.binary_cross_entropy_with_logits(logits, eye, reduction="none")
-    weights = eye + (1 - eye) / (batch - 1)
-    loss = (weights * bce).sum(dim=1).mean()
+    weighted = (eye + (1 - eye) / (batch - 1)) * bce
+    loss = weighted.mean() if reduction == "mean" else weighted.sum(dim=1).mean()
     return loss, {}
 
 
@@ -63,19 +70,24 @@ def contrastive_metrics(logits: torch.Tensor, prefix: str = "critic") -> Metrics
 
     binary_accuracy: fraction of the B*B pairs classified correctly by sign (positive iff diagonal) — the
     paper's "binary accuracy of future prediction"; categorical_accuracy: fraction of rows whose largest logit is
-    the diagonal one. Min over heads, as the critic value is used.
+    the diagonal one (chance: 1/B). These and logits_pos/neg take the min over heads, as the critic value is used;
+    logits_pos_avg/neg_avg average over heads, as the authors' logs do.
     """
-    logits = logits.detach().min(dim=-1).values  # (B, B)
+    logits = logits.detach().float()
     batch = logits.shape[0]
     eye = torch.eye(batch, device=logits.device, dtype=torch.bool)
-    correct = (logits > 0) == eye
+    used = logits.min(dim=-1).values  # (B, B)
+    averaged = logits.mean(dim=-1)
+    correct = (used > 0) == eye
     return {
         f"{prefix}/binary_accuracy": correct.float().mean(),
-        f"{prefix}/categorical_accuracy": (logits.argmax(dim=1) == torch.arange(batch, device=logits.device))
+        f"{prefix}/categorical_accuracy": (used.argmax(dim=1) == torch.arange(batch, device=logits.device))
         .float()
         .mean(),
-        f"{prefix}/logits_pos": logits[eye].mean(),
-        f"{prefix}/logits_neg": logits[~eye].mean(),
+        f"{prefix}/logits_pos": used[eye].mean(),
+        f"{prefix}/logits_neg": used[~eye].mean(),
+        f"{prefix}/logits_pos_avg": averaged[eye].mean(),
+        f"{prefix}/logits_neg_avg": averaged[~eye].mean(),
     }
 
 

@@ -1,7 +1,11 @@
 """Stable contrastive RL as a LightningModule: manual optimisation of an actor and a contrastive critic.
 
-One training step = one actor update (Eq. 5), one critic update (Eq. 4, or Eq. 2 with `critic_objective=mc`),
-then the Polyak update of the target critic, in that order (the authors' order).
+One training step, as the authors' trainer does it: both losses are computed on the same batch before either
+network is stepped — the actor's (Eq. 5) and the critic's (Eq. 4, or Eq. 2 with `critic_objective=mc`) — then the
+actor is stepped, then the critic, then the target critic is Polyak-averaged.
+
+Randomness of a step comes from one generator, drawn in a fixed order: the augmentation coin, the crop offsets
+(when the coin says crop), the actor's policy-action noise, then the noise of the TD target's next action a'.
 """
 
 from __future__ import annotations
@@ -44,15 +48,19 @@ def _leave_step_uncounted(optimizer: Any) -> None:
 
 
 class StableCRL(L.LightningModule):
-    def __init__(self, config: dict, image_shape: tuple[int, int, int], action_dim: int,
+    """`obs_shape` is (H, W, C) for image observations and (S,) for states; `state_stats` ({"mean", "std"} of the
+    training data's states) standardise state inputs inside the networks."""
+
+    def __init__(self, config: dict, obs_shape: tuple[int, ...], action_dim: int,
                  action_low: list[float], action_high: list[float], action_stats: dict | None = None,
-                 kind: str = "stable_crl"):
+                 state_stats: dict | None = None, kind: str = "stable_crl"):
         super().__init__()
         self.save_hyperparameters()  # plain containers only: checkpoints load with weights_only=True
         self.automatic_optimization = False
         self.cfg = from_container(config)
-        self.algo = self.cfg.algo
-        self.actor, self.critic = build_networks(self.algo, tuple(image_shape), action_dim)
+        self.algo, self.perf = self.cfg.algo, self.cfg.perf
+        self.images = len(obs_shape) == 3
+        self.actor, self.critic = build_networks(self.algo, tuple(obs_shape), action_dim, state_stats)
         # actions are learned in standardised units when the data module computed statistics
         stats = action_stats or {"mean": [0.0] * action_dim, "std": [1.0] * action_dim}
         self.register_buffer("action_mean", torch.tensor(stats["mean"], dtype=torch.float32))
@@ -67,8 +75,9 @@ class StableCRL(L.LightningModule):
         from crl.config import to_container
 
         space = datamodule.dataset.meta["action_space"]
-        return cls(config=to_container(cfg), image_shape=datamodule.image_shape, action_dim=datamodule.action_dim,
-                   action_low=space["low"], action_high=space["high"], action_stats=datamodule.action_stats)
+        return cls(config=to_container(cfg), obs_shape=datamodule.obs_shape, action_dim=datamodule.action_dim,
+                   action_low=space["low"], action_high=space["high"], action_stats=datamodule.action_stats,
+                   state_stats=datamodule.state_stats)
 
     # ----------------------------------------------------------------------------------------------- randomness
     def _generator(self, stream: int, index: int) -> torch.Generator:
@@ -80,13 +89,17 @@ class StableCRL(L.LightningModule):
 
     # ---------------------------------------------------------------------------------------------- objectives
     def critic_objective(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor, goal: torch.Tensor,
-                         generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Critic loss and contrastive diagnostics for float images (B, C, H, W)."""
+                         generator: torch.Generator, obs_features: torch.Tensor | None = None,
+                         goal_features: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Critic loss (Eq. 4, or Eq. 2) and contrastive diagnostics. `obs_features`/`goal_features` are the
+        critic's encodings of `obs`/`goal` when the caller already computed them (`perf.share_encodings`)."""
         critic = self.critic
-        phi = critic.phi_from_features(critic.encode(obs), action)  # (B, K, D)
+        obs_features = critic.encode(obs) if obs_features is None else obs_features
+        phi = critic.phi_from_features(obs_features, action)  # (B, K, D)
         if not self.td:
-            logits = critic.pairwise_logits(phi, critic.psi_from_features(critic.encode(goal)))  # (B, B, K)
-            loss, metrics = mc_critic_loss(logits)
+            goal_features = critic.encode(goal) if goal_features is None else goal_features
+            logits = critic.pairwise_logits(phi, critic.psi_from_features(goal_features))  # (B, B, K)
+            loss, metrics = mc_critic_loss(logits, self.algo.mc_reduction.value)
             return loss, metrics | contrastive_metrics(logits)
 
         next_features = critic.encode(next_obs)
@@ -108,46 +121,72 @@ class StableCRL(L.LightningModule):
         return loss, metrics | contrastive_metrics(logits)
 
     def actor_objective(self, obs: torch.Tensor, action: torch.Tensor, goal: torch.Tensor,
-                        generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Eq. 5; the BC term sees random-crop-augmented inputs (D5), the critic term the original ones."""
-        algo = self.algo
-        bc_obs, bc_goal = maybe_random_crop(obs, goal, algo.augment_prob, algo.augment_pad, generator)
+                        generator: torch.Generator, obs_features: torch.Tensor | None = None,
+                        goal_features: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Eq. 5; the BC term sees random-crop-augmented images (D5), the critic term the original ones.
+
+        The critic term needs the gradient with respect to the sampled action only: the critic's encodings
+        (`obs_features`/`goal_features` when shared) enter as constants, and the critic's parameters are frozen."""
+        algo, critic = self.algo, self.critic
+        if self.images:
+            bc_obs, bc_goal = maybe_random_crop(obs, goal, algo.augment_prob, algo.augment_pad, generator)
+        else:
+            bc_obs, bc_goal = obs, goal  # cropping is for pixels
         bc_mean = self.actor(bc_obs, bc_goal)
         mean = bc_mean if bc_obs is obs else self.actor(obs, goal)
         policy_action = self.actor.sample(mean, generator)
-        with frozen(self.critic):  # the actor's gradient must not update the critic
-            q_policy = self.critic(obs, policy_action, goal)  # (B, K)
+        with frozen(critic):  # the actor's gradient must not update the critic
+            with torch.no_grad():
+                obs_features = critic.encode(obs) if obs_features is None else obs_features.detach()
+                goal_features = critic.encode(goal) if goal_features is None else goal_features.detach()
+                psi = critic.psi_from_features(goal_features)
+            q_policy = critic.paired_logits(critic.phi_from_features(obs_features, policy_action), psi)  # (B, K)
         loss, metrics = actor_loss(self.actor.log_prob(bc_mean, action), q_policy, algo.bc_coef)
         return loss, metrics | {"actor/loss": loss.detach()}
 
     # --------------------------------------------------------------------------------------------------- steps
-    @staticmethod
-    def _images(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
-        return tuple(to_float_image(batch[k]) for k in ("observation", "next_observation", "goal"))
+    def compute_losses(self, batch: dict[str, torch.Tensor], generator: torch.Generator
+                       ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+        """(actor loss, critic loss, metrics) of one batch of float inputs, before any network is stepped.
+
+        `batch` holds "observation", "next_observation", "goal" ((B, C, H, W) images or (B, S) states) and
+        standardised "action" (B, A). With `perf.share_encodings` the critic encodes the observation (and, for the
+        MC objective, the goal) once for both losses; the result is the same as encoding them twice.
+        """
+        obs, next_obs, goal, action = (batch[k] for k in ("observation", "next_observation", "goal", "action"))
+        obs_features = goal_features = None
+        if self.perf.share_encodings:
+            obs_features = self.critic.encode(obs)
+            goal_features = None if self.td else self.critic.encode(goal)
+        loss_actor, actor_metrics = self.actor_objective(obs, action, goal, generator, obs_features, goal_features)
+        loss_critic, critic_metrics = self.critic_objective(obs, action, next_obs, goal, generator, obs_features,
+                                                            goal_features)
+        return loss_actor, loss_critic, actor_metrics | critic_metrics | {"critic/loss": loss_critic.detach()}
+
+    def prepare_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A loader's batch (uint8 images or float states, raw actions) as the float inputs the losses take."""
+        convert = to_float_image if self.images else (lambda x: x.float())
+        return {**{k: convert(batch[k]) for k in ("observation", "next_observation", "goal")},
+                "action": self._actions(batch)}
 
     def _actions(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return (batch["action"].float() - self.action_mean) / self.action_std
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
-        obs, next_obs, goal = self._images(batch)
-        action = self._actions(batch)
-        generator = self._generator(_TRAIN_STREAM, self.global_step)
         actor_opt, critic_opt = self.optimizers()
         _leave_step_uncounted(actor_opt)
-
-        loss_actor, actor_metrics = self.actor_objective(obs, action, goal, generator)
+        loss_actor, loss_critic, metrics = self.compute_losses(self.prepare_batch(batch),
+                                                               self._generator(_TRAIN_STREAM, self.global_step))
         actor_opt.zero_grad(set_to_none=True)
-        self.manual_backward(loss_actor)
-        actor_opt.step()
-
-        loss_critic, critic_metrics = self.critic_objective(obs, action, next_obs, goal, generator)
         critic_opt.zero_grad(set_to_none=True)
-        self.manual_backward(loss_critic)
+        # One backward pass for both: the actor's loss reaches no critic parameter (the critic runs frozen in it)
+        # and the critic's none of the actor's (a' is drawn without gradient), so each network receives exactly
+        # its own loss's gradient, as with two backward passes; and DDP sees one backward per step.
+        self.manual_backward(loss_actor + loss_critic)
+        actor_opt.step()
         critic_opt.step()
-
         if self.td:
             self.update_target()
-        metrics = actor_metrics | critic_metrics | {"critic/loss": loss_critic.detach()}
         self.log_dict({f"train/{k}": v for k, v in metrics.items()}, on_step=True, on_epoch=False)
         self.log_dict({"loss/critic": loss_critic.detach(), "loss/actor": loss_actor.detach()}, prog_bar=True,
                       on_step=True, on_epoch=False, logger=False)
@@ -161,15 +200,24 @@ class StableCRL(L.LightningModule):
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         """The paper's overfitting signals on held-out episodes: critic loss, binary accuracy, BC loss."""
-        obs, next_obs, goal = self._images(batch)
-        action = self._actions(batch)
-        loss, metrics = self.critic_objective(obs, action, next_obs, goal, self._generator(_VAL_STREAM, batch_idx))
-        bc_loss = -self.actor.log_prob(self.actor(obs, goal), action).mean()
+        b = self.prepare_batch(batch)
+        loss, metrics = self.critic_objective(b["observation"], b["action"], b["next_observation"], b["goal"],
+                                              self._generator(_VAL_STREAM, batch_idx))
+        bc_loss = -self.actor.log_prob(self.actor(b["observation"], b["goal"]), b["action"]).mean()
         metrics = metrics | {"critic/loss": loss, "actor/bc_loss": bc_loss}
         self.log_dict({f"val/{k}": v for k, v in metrics.items()}, on_step=False, on_epoch=True,
-                      batch_size=obs.shape[0])
+                      batch_size=b["action"].shape[0])
 
     def configure_optimizers(self):
+        from crl.perf import adam_kwargs
+
+        kwargs = adam_kwargs(self.perf, self.device)
         # order matters: training_step unpacks (actor, critic)
-        return (torch.optim.Adam(self.actor.parameters(), lr=self.algo.actor_lr),
-                torch.optim.Adam(self.critic.parameters(), lr=self.algo.critic_lr))
+        return (torch.optim.Adam(self.actor.parameters(), lr=self.algo.actor_lr, **kwargs),
+                torch.optim.Adam(self.critic.parameters(), lr=self.algo.critic_lr, **kwargs))
+
+    def configure_model(self) -> None:
+        """The `perf` settings that change how the networks run (not what they compute): channels_last, compile."""
+        from crl.perf import optimise_networks
+
+        optimise_networks(self, self.perf)

@@ -19,12 +19,44 @@ def to_float_image(images: torch.Tensor) -> torch.Tensor:
     return images.permute(0, 3, 1, 2).float().div_(255.0)
 
 
-def uniform_init_(layer: nn.Linear, limit: float | None) -> nn.Linear:
-    """D4 cold initialisation: weights ~ Unif[-limit, limit], bias 0. `None` keeps PyTorch's default."""
+def uniform_init_(layer: nn.Linear, limit: float | None, bias: bool = False) -> nn.Linear:
+    """D4 cold initialisation: weights ~ Unif[-limit, limit]; the bias 0, or with `bias` from the same range (the
+    authors' actor). `None` keeps PyTorch's default."""
     if limit is not None:
         nn.init.uniform_(layer.weight, -limit, limit)
-        nn.init.zeros_(layer.bias)
+        if bias:
+            nn.init.uniform_(layer.bias, -limit, limit)
+        else:
+            nn.init.zeros_(layer.bias)
     return layer
+
+
+def hidden_init_(layer: nn.Linear, scheme: str | float | None) -> nn.Linear:
+    """Initialise a hidden layer: "xavier_relu" (xavier-uniform with ReLU gain, bias 0: the authors' critic),
+    a number r (weights and biases ~ Unif[-r, r]: the authors' actor), or "torch"/None (PyTorch's default)."""
+    if scheme == "xavier_relu":
+        nn.init.xavier_uniform_(layer.weight, gain=nn.init.calculate_gain("relu"))
+        nn.init.zeros_(layer.bias)
+    elif isinstance(scheme, (int, float)) and not isinstance(scheme, bool):
+        uniform_init_(layer, float(scheme), bias=True)
+    elif scheme not in (None, "torch"):
+        raise ValueError(f"hidden layer init: expected 'xavier_relu', 'torch' or a number, got {scheme!r}")
+    return layer
+
+
+class RlkitLayerNorm(nn.Module):
+    """The LayerNorm of the authors' critic MLPs (rlkit): (x - mean) / (std + eps) + bias, with the unbiased std,
+    a learned bias and no learned gain. torch's nn.LayerNorm divides by sqrt(var + eps) and learns a gain."""
+
+    def __init__(self, features: int, eps: float = 1e-6):
+        super().__init__()
+        self.eps = eps
+        self.bias = nn.Parameter(torch.zeros(features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        mean = x.mean(-1, keepdim=True)
+        std = x.std(-1, keepdim=True)
+        return (x - mean) / (std + self.eps) + self.bias
 
 
 class ConvEncoder(nn.Module):
@@ -82,18 +114,54 @@ class ResNetEncoder(nn.Module):
         return self.net(images)
 
 
-def mlp(in_dim: int, width: int, depth: int, out_dim: int, layernorm: bool, final_init: float | None) -> nn.Sequential:
-    """D1/D3: `depth` hidden layers of `width` units, Linear -> [LayerNorm] -> ReLU, then a linear head."""
+def mlp(in_dim: int, width: int, depth: int, out_dim: int, layernorm: bool | str, final_init: float | None,
+        hidden_init: str | float | None = None, final_bias: bool = False) -> nn.Sequential:
+    """D1/D3: `depth` hidden layers of `width` units, Linear -> [LayerNorm] -> ReLU, then a linear head.
+
+    `layernorm`: False (none), True or "torch" (nn.LayerNorm after every hidden layer: the authors' actor), or
+    "rlkit" (`RlkitLayerNorm` after every hidden layer but the last: the authors' critic MLPs).
+    """
+    if layernorm not in (False, True, "torch", "rlkit"):
+        raise ValueError(f"layernorm: expected false, true, 'torch' or 'rlkit', got {layernorm!r}")
     layers: list[nn.Module] = []
     d = in_dim
-    for _ in range(depth):
-        layers.append(nn.Linear(d, width))
-        if layernorm:
+    for i in range(depth):
+        layers.append(hidden_init_(nn.Linear(d, width), hidden_init))
+        if layernorm in (True, "torch"):
             layers.append(nn.LayerNorm(width))
+        elif layernorm == "rlkit" and i < depth - 1:
+            layers.append(RlkitLayerNorm(width))
         layers.append(nn.ReLU())
         d = width
-    layers.append(uniform_init_(nn.Linear(d, out_dim), final_init))
+    layers.append(uniform_init_(nn.Linear(d, out_dim), final_init, bias=final_bias))
     return nn.Sequential(*layers)
+
+
+class StateEncoder(nn.Module):
+    """The image encoder's place for low-dimensional states: standardise by the training data's statistics, then a
+    small MLP (Linear -> [LayerNorm] -> ReLU per layer). `stack` states concatenated on the feature axis share the
+    statistics (the actor's observation and goal)."""
+
+    def __init__(self, state_dim: int, widths: Sequence[int], layernorm: bool, stack: int = 1,
+                 mean: Sequence[float] | None = None, std: Sequence[float] | None = None):
+        super().__init__()
+        mean = torch.zeros(state_dim) if mean is None else torch.as_tensor(mean, dtype=torch.float32)
+        std = torch.ones(state_dim) if std is None else torch.as_tensor(std, dtype=torch.float32)
+        self.register_buffer("mean", mean.repeat(stack))
+        self.register_buffer("std", std.repeat(stack))
+        layers: list[nn.Module] = []
+        d = state_dim * stack
+        for w in widths:
+            layers.append(hidden_init_(nn.Linear(d, w), "xavier_relu"))
+            if layernorm:
+                layers.append(nn.LayerNorm(w))
+            layers.append(nn.ReLU())
+            d = w
+        self.net = nn.Sequential(*layers)
+        self.out_dim = d
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        return self.net((states.float() - self.mean) / self.std)
 
 
 class ContrastiveCritic(nn.Module):
@@ -104,15 +172,12 @@ class ContrastiveCritic(nn.Module):
     """
 
     def __init__(self, encoder: nn.Module, action_dim: int, repr_dim: int, width: int, depth: int,
-                 layernorm: bool, final_init: float | None, num_heads: int):
+                 layernorm: bool | str, final_init: float | None, num_heads: int, hidden_init: str | None = None):
         super().__init__()
         self.encoder = encoder  # shared by observation and goal, and by both twins
-        self.phi = nn.ModuleList(
-            mlp(encoder.out_dim + action_dim, width, depth, repr_dim, layernorm, final_init) for _ in range(num_heads)
-        )
-        self.psi = nn.ModuleList(
-            mlp(encoder.out_dim, width, depth, repr_dim, layernorm, final_init) for _ in range(num_heads)
-        )
+        head = lambda in_dim: mlp(in_dim, width, depth, repr_dim, layernorm, final_init, hidden_init)  # noqa: E731
+        self.phi = nn.ModuleList(head(encoder.out_dim + action_dim) for _ in range(num_heads))
+        self.psi = nn.ModuleList(head(encoder.out_dim) for _ in range(num_heads))
 
     def encode(self, images: torch.Tensor) -> torch.Tensor:
         return self.encoder(images)
@@ -142,14 +207,16 @@ class GaussianActor(nn.Module):
     """pi(a | s, g) = N(mu(s, g), std^2 I) with a fixed std; its own CNN over s and g stacked on channels."""
 
     def __init__(self, encoder: nn.Module, action_dim: int, width: int, depth: int, layernorm: bool,
-                 final_init: float | None, std: float):
+                 final_init: float | None, std: float, hidden_init: str | float | None = None):
         super().__init__()
         self.encoder = encoder
-        self.mean_head = mlp(encoder.out_dim, width, depth, action_dim, layernorm, final_init)
+        self.mean_head = mlp(encoder.out_dim, width, depth, action_dim, layernorm, final_init, hidden_init,
+                             final_bias=True)
         self.std = std
 
     def forward(self, obs: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        """The policy mean, (B, A): no output activation, the environment clips to its bounds."""
+        """The policy mean, (B, A): no output activation, the environment clips to its bounds. Observation and
+        goal are stacked on channels (images) or features (states)."""
         return self.mean_head(self.encoder(torch.cat([obs, goals], dim=1)))
 
     def log_prob(self, mean: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -164,22 +231,40 @@ class GaussianActor(nn.Module):
         return mean + self.std * eps
 
 
-def build_networks(algo: Any, image_shape: tuple[int, int, int], action_dim: int) -> tuple[GaussianActor,
-                                                                                         ContrastiveCritic]:
-    """The actor and critic of the paper's architecture (App. D) from an `AlgoConfig`."""
-    h, w, c = image_shape
-    if h != w:
-        raise ValueError(f"images must be square, got {h}x{w}")
+def build_networks(algo: Any, obs_shape: tuple[int, ...], action_dim: int,
+                   state_stats: dict | None = None) -> tuple[GaussianActor, ContrastiveCritic]:
+    """The actor and critic of the paper's architecture (App. D) from an `AlgoConfig`.
 
-    def cnn(in_channels: int) -> nn.Module:
-        if str(getattr(algo.encoder, "value", algo.encoder)) == "resnet18":
-            return ResNetEncoder(in_channels)
-        return ConvEncoder(in_channels, h, algo.cnn_channels, algo.cnn_kernels, algo.cnn_strides,
-                           algo.cnn_paddings, algo.layernorm)
+    `obs_shape` (H, W, C) means image observations; (S,) means states, encoded by `StateEncoder`s standardised
+    by `state_stats` ({"mean", "std"} of the training data) in place of the CNN."""
+    layernorm = algo.layernorm
+    critic_layernorm = _value(algo.critic_layernorm) if layernorm else False
+    if len(obs_shape) == 1:
+        stats = state_stats or {}
+        encoder = lambda stack: StateEncoder(obs_shape[0], algo.state_encoder, layernorm, stack,  # noqa: E731
+                                             stats.get("mean"), stats.get("std"))
+        critic_encoder, actor_encoder = encoder(1), encoder(2)
+    else:
+        h, w, c = obs_shape
+        if h != w:
+            raise ValueError(f"images must be square, got {h}x{w}")
 
-    critic = ContrastiveCritic(cnn(c), action_dim, algo.repr_dim, algo.mlp_width, algo.mlp_depth, algo.layernorm,
-                               algo.critic_final_init, num_heads=2 if algo.twin_critics else 1)
-    # the actor has its own CNN over observation and goal stacked on channels: no encoder sharing
-    actor = GaussianActor(cnn(2 * c), action_dim, algo.mlp_width, algo.mlp_depth, algo.layernorm,
-                          algo.actor_final_init, algo.policy_std)
+        def cnn(in_channels: int) -> nn.Module:
+            if _value(algo.encoder) == "resnet18":
+                return ResNetEncoder(in_channels)
+            return ConvEncoder(in_channels, h, algo.cnn_channels, algo.cnn_kernels, algo.cnn_strides,
+                               algo.cnn_paddings, layernorm)
+
+        # the actor has its own CNN over observation and goal stacked on channels: no encoder sharing
+        critic_encoder, actor_encoder = cnn(c), cnn(2 * c)
+    critic = ContrastiveCritic(critic_encoder, action_dim, algo.repr_dim, algo.mlp_width, algo.mlp_depth,
+                               critic_layernorm, algo.critic_final_init, num_heads=2 if algo.twin_critics else 1,
+                               hidden_init=_value(algo.critic_hidden_init))
+    actor = GaussianActor(actor_encoder, action_dim, algo.mlp_width, algo.mlp_depth, layernorm,
+                          algo.actor_final_init, algo.policy_std, hidden_init=algo.actor_hidden_init)
     return actor, critic
+
+
+def _value(x: Any) -> Any:
+    """An enum's value (configs hold enums), anything else as it is."""
+    return getattr(x, "value", x)

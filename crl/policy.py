@@ -1,7 +1,8 @@
-"""A trained policy as a small callable: `policy.reset(); policy.select_action(obs_image, goal_image)`.
+"""A trained policy as a small callable: `policy.reset(); policy.select_action(obs, goal)`.
 
-Numpy uint8 (H, W, 3) images in (or a batch (N, H, W, 3)), numpy actions out: un-normalised where the training
-data were normalised, clipped to the action space. The same interface serves a Lightning checkpoint (`.ckpt`),
+Numpy observations and goals in — uint8 (H, W, 3) images, or float (S,) states for `task.obs=state` policies, or a
+batch of either — numpy actions out: un-normalised where the training data were normalised, clipped to the action
+space. The same interface serves a Lightning checkpoint (`.ckpt`),
 an exported TorchScript program (`.pt`) and an ONNX model (`.onnx`), so the same object drives evaluation
 rollouts, replay and a robot. Nothing here imports Lightning, and nothing unpickles arbitrary objects:
 checkpoints are read with `torch.load(weights_only=True)`, exported artifacts with their own loaders.
@@ -30,16 +31,19 @@ class CheckpointError(ValueError):
 
 
 class PolicyHead(nn.Module):
-    """The whole policy as one graph: uint8 images -> actor mean -> (+ std * noise) -> un-normalise -> clip.
+    """The whole policy as one graph: uint8 images (or float states) -> actor mean -> (+ std * noise) ->
+    un-normalise -> clip.
 
     `noise` is standard normal (B, A): zeros give the mean action. Eager evaluation and the exported TorchScript
     and ONNX programs all run this module, so they agree by construction.
     """
 
-    def __init__(self, actor: GaussianActor, action_low, action_high, action_mean=None, action_std=None):
+    def __init__(self, actor: GaussianActor, action_low, action_high, action_mean=None, action_std=None,
+                 images: bool = True):
         super().__init__()
         dim = len(action_low)
         self.actor = actor
+        self.images = images
         self.std = float(actor.std)
         as_tensor = lambda x, fill: torch.as_tensor(np.full(dim, fill) if x is None else x, dtype=torch.float32)  # noqa: E731
         self.register_buffer("action_low", as_tensor(action_low, 0.0))
@@ -48,19 +52,42 @@ class PolicyHead(nn.Module):
         self.register_buffer("action_std", as_tensor(action_std, 1.0))
 
     def forward(self, obs: torch.Tensor, goal: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        mean = self.actor(to_float_image(obs), to_float_image(goal)).float()
+        if self.images:
+            obs, goal = to_float_image(obs), to_float_image(goal)
+        mean = self.actor(obs.float(), goal.float()).float()
         action = (mean + self.std * noise) * self.action_std + self.action_mean
         return torch.maximum(torch.minimum(action, self.action_high), self.action_low)
 
 
 class BasePolicy(ABC):
-    """Input checks, seeded action noise and single/batch handling shared by every runtime."""
+    """Input checks, seeded action noise and single/batch handling shared by every runtime.
 
-    def __init__(self, image_size: tuple[int, int], action_dim: int, sample: bool, seed: int,
+    `obs_shape` is (H, W, 3) for image policies (uint8 inputs) and (S,) for state policies (float inputs)."""
+
+    def __init__(self, obs_shape: tuple[int, ...], action_dim: int, sample: bool, seed: int,
                  config: dict | None = None):
-        self.image_size, self.action_dim, self.sample, self.seed = tuple(image_size), action_dim, sample, seed
+        self.obs_shape, self.action_dim, self.sample, self.seed = tuple(obs_shape), action_dim, sample, seed
+        self.images = len(self.obs_shape) == 3
         self.config = config or {}
         self.reset()
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        if not self.images:
+            raise AttributeError("a state-observation policy has no image size")
+        return self.obs_shape[:2]
+
+    @property
+    def observation(self) -> str:
+        """What the policy observes: "image" or "state" (the observation keys of a task: image/goal_image or
+        state/goal_state)."""
+        return "image" if self.images else "state"
+
+    def example_input(self, rng: np.random.Generator) -> np.ndarray:
+        """One random input of the right shape and dtype (for benchmarks and export tracing)."""
+        if self.images:
+            return rng.integers(0, 256, self.obs_shape, dtype=np.uint8)
+        return rng.standard_normal(self.obs_shape).astype(np.float32)
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; re-seeds action sampling when `seed` is given."""
@@ -68,15 +95,19 @@ class BasePolicy(ABC):
             self.seed = seed
         self.rng = np.random.default_rng(self.seed)
 
-    def select_action(self, obs_image: np.ndarray, goal_image: np.ndarray) -> np.ndarray:
-        obs, goal = np.asarray(obs_image), np.asarray(goal_image)
-        single = obs.ndim == 3
+    def select_action(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        obs, goal = np.asarray(obs), np.asarray(goal)
+        single = obs.ndim == len(self.obs_shape)
         if single:
             obs, goal = obs[None], goal[None]
-        expected = (*self.image_size, 3)
-        for name, x in (("obs_image", obs), ("goal_image", goal)):
-            if x.dtype != np.uint8 or x.shape[1:] != expected:
-                raise ValueError(f"{name}: expected uint8 images of shape {expected}, got {x.dtype} {x.shape[1:]}")
+        for name, x in (("obs", obs), ("goal", goal)):
+            if self.images and (x.dtype != np.uint8 or x.shape[1:] != self.obs_shape):
+                raise ValueError(f"{name}: expected uint8 images of shape {self.obs_shape}, got {x.dtype} "
+                                 f"{x.shape[1:]}")
+            if not self.images and (x.dtype.kind not in "fiu" or x.shape[1:] != self.obs_shape):
+                raise ValueError(f"{name}: expected states of shape {self.obs_shape}, got {x.dtype} {x.shape[1:]}")
+        if not self.images:
+            obs, goal = obs.astype(np.float32), goal.astype(np.float32)
         n = obs.shape[0]
         noise = (self.rng.standard_normal((n, self.action_dim)) if self.sample
                  else np.zeros((n, self.action_dim))).astype(np.float32)
@@ -85,16 +116,16 @@ class BasePolicy(ABC):
 
     @abstractmethod
     def _run(self, obs: np.ndarray, goal: np.ndarray, noise: np.ndarray) -> np.ndarray:
-        """Actions (N, A) for uint8 images (N, H, W, 3) and standard-normal noise (N, A)."""
+        """Actions (N, A) for inputs (N, *obs_shape) and standard-normal noise (N, A)."""
 
 
 class Policy(BasePolicy):
     """Eager PyTorch policy, from a training module or a Lightning checkpoint."""
 
-    def __init__(self, head: PolicyHead, image_size: tuple[int, int], sample: bool = True, seed: int = 0,
+    def __init__(self, head: PolicyHead, obs_shape: tuple[int, ...], sample: bool = True, seed: int = 0,
                  config: dict | None = None):
         self.head = head
-        super().__init__(image_size, len(head.action_low), sample, seed, config)
+        super().__init__(obs_shape, len(head.action_low), sample, seed, config)
 
     @property
     def device(self) -> torch.device:
@@ -113,8 +144,8 @@ class Policy(BasePolicy):
     def from_module(cls, module, sample: bool, seed: int) -> Policy:
         hp = module.hparams
         head = PolicyHead(module.actor, hp.action_low, hp.action_high, module.action_mean.cpu(),
-                          module.action_std.cpu()).to(module.device)  # shares the module's actor
-        return cls(head, tuple(hp.image_shape[:2]), sample, seed, hp.config)
+                          module.action_std.cpu(), images=len(hp.obs_shape) == 3).to(module.device)  # shares the actor
+        return cls(head, tuple(hp.obs_shape), sample, seed, hp.config)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", sample: bool | None = None,
@@ -130,7 +161,8 @@ class Policy(BasePolicy):
 
         hparams, state = ckpt["hyper_parameters"], ckpt["state_dict"]
         cfg = from_container(hparams["config"])
-        actor, _ = build_networks(cfg.algo, tuple(hparams["image_shape"]), hparams["action_dim"])
+        obs_shape = tuple(hparams["obs_shape"])
+        actor, _ = build_networks(cfg.algo, obs_shape, hparams["action_dim"], hparams.get("state_stats"))
         prefix = "actor."
         try:
             actor.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
@@ -138,9 +170,8 @@ class Policy(BasePolicy):
             first_line = str(exc).splitlines()[0]
             raise CheckpointError(f"{path}: actor weights do not match its config ({first_line})") from exc
         head = PolicyHead(actor, hparams["action_low"], hparams["action_high"], state.get("action_mean"),
-                          state.get("action_std")).to(device)
-        return cls(head, tuple(hparams["image_shape"][:2]), cfg.eval.sample_actions if sample is None else sample,
-                   seed, hparams["config"])
+                          state.get("action_std"), images=len(obs_shape) == 3).to(device)
+        return cls(head, obs_shape, cfg.eval.sample_actions if sample is None else sample, seed, hparams["config"])
 
 
 class TorchScriptPolicy(BasePolicy):
@@ -150,7 +181,7 @@ class TorchScriptPolicy(BasePolicy):
             self.program = torch.jit.load(str(path), map_location=device)
         self.device = device
         self.takes_noise = meta["sample"]
-        super().__init__(meta["image_size"], meta["action_dim"], sample, seed, meta["config"])
+        super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"])
 
     @torch.no_grad()
     def _run(self, obs, goal, noise):
@@ -168,7 +199,7 @@ class OnnxPolicy(BasePolicy):
             raise CheckpointError(f"{path}: ONNX policies need onnxruntime (pip install 'stable-crl[onnx]')") from exc
         self.session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
         self.input_names = [i.name for i in self.session.get_inputs()]
-        super().__init__(meta["image_size"], meta["action_dim"], sample, seed, meta["config"])
+        super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"])
 
     def _run(self, obs, goal, noise):
         feeds = dict(zip(self.input_names, (obs, goal, noise), strict=False))
@@ -190,6 +221,13 @@ def load_policy(path: str | Path, device: str = "cpu", sample: bool | None = Non
     if meta["format"] == "torchscript":
         return TorchScriptPolicy(path, meta, device, use_sample, seed)
     return OnnxPolicy(path, meta, use_sample, seed)
+
+
+def artifact_obs_shape(meta: dict) -> tuple[int, ...]:
+    """An exported policy's input shape: (H, W, 3) images, or (S,) states."""
+    if "obs_shape" in meta:
+        return tuple(meta["obs_shape"])
+    return (*meta["image_size"], 3)
 
 
 def metadata_path(artifact: Path) -> Path:

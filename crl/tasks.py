@@ -5,12 +5,14 @@ provides two functions, and `load_task` imports it at run time:
 
     make_env(task_cfg) -> gymnasium.Env
         reset(seed=..., options={"goal_index": k}) starts evaluation goal k (0 <= k < task_cfg.num_eval_goals);
-        observations are dicts with uint8 "image" and "goal_image" (H, W, 3) and float "state"/"goal_state";
+        observations are dicts with float "state"/"goal_state" and, when task_cfg.obs is "image", uint8 "image"
+        and "goal_image" (H, W, 3);
         step(action) returns info["success"] (judged on state); the action space is a gymnasium Box.
     collect(task_cfg, out, overwrite=False) -> Path
         writes the task's scripted offline dataset to `out` in the crl.data format.
 
-and optionally `collection_settings(task_cfg) -> dict`: everything the collected data depend on (tasks that
+and optionally `OBSERVATIONS` (the observations it offers, default ("image", "state")) and
+`collection_settings(task_cfg) -> dict`: everything the collected data depend on (tasks that
 return the same settings share one cached dataset); without it, the task's name, image size, collect and
 options settings are used.
 """
@@ -40,6 +42,19 @@ def load_task(task_cfg: DictConfig) -> ModuleType:
     if missing:
         raise ConfigError(f"task.module: '{task_cfg.module}' does not define {', '.join(missing)} (see crl/tasks.py)")
     return module
+
+
+def observation_kind(task_cfg: DictConfig) -> str:
+    """`task.obs` as a plain string: "image" or "state"."""
+    return str(getattr(task_cfg.obs, "value", task_cfg.obs))
+
+
+def check_observation(task_cfg: DictConfig) -> None:
+    """A task module may declare the observations it offers (`OBSERVATIONS`, default image and state)."""
+    offered = tuple(getattr(load_task(task_cfg), "OBSERVATIONS", ("image", "state")))
+    if observation_kind(task_cfg) not in offered:
+        raise ConfigError(f"task.obs: task '{task_cfg.name}' offers {', '.join(offered)}, "
+                          f"not '{observation_kind(task_cfg)}'")
 
 
 def goal_index(options: dict | None, num_goals: int) -> int | None:

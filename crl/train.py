@@ -59,13 +59,16 @@ def train(cfg: DictConfig) -> Path:
     from crl.data.datamodule import GoalDataModule
     from crl.loggers import make_loggers
     from crl.module import StableCRL
+    from crl.perf import apply_thread_settings
     from crl.plots import learning_curve
-    from crl.tasks import ensure_dataset
+    from crl.tasks import check_observation, ensure_dataset
 
     _quiet_lightning()
     start = time.time()
+    check_observation(cfg.task)
+    apply_thread_settings(cfg.perf)
     data_path = ensure_dataset(cfg)
-    datamodule = GoalDataModule.from_config(data_path, cfg.data, cfg.seed)
+    datamodule = GoalDataModule.from_config(data_path, cfg)
     run_dir = prepare_run_dir(cfg)  # after the dataset is known good: a bad dataset writes nothing
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = StableCRL.for_data(cfg, datamodule)

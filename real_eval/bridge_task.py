@@ -21,7 +21,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 import tasks  # noqa: F401  (EGL before mujoco)
-from crl.tasks import goal_index
+from crl.tasks import goal_index, observation_kind
 from real_eval.convert import ACTION_HIGH, ACTION_LOW, convert
 from real_eval.synth import synth
 from tasks.spaces import goal_observation_space
@@ -122,7 +122,8 @@ def task_options(task_cfg: DictConfig) -> dict[str, Any]:
     return check_options(dict(OmegaConf.to_container(task_cfg.options, resolve=True)))
 
 
-def make_env(task_cfg: DictConfig, obs: str = "image") -> BridgeSimEnv:
+def make_env(task_cfg: DictConfig, obs: str | None = None) -> BridgeSimEnv:
+    obs = obs or observation_kind(task_cfg)
     return BridgeSimEnv(obs, task_cfg.image_size, task_cfg.horizon, task_cfg.num_eval_goals, **task_options(task_cfg))
 
 

@@ -48,7 +48,7 @@ class Critic:
     def __init__(self, ckpt: dict, device: str = "cpu"):
         hparams, state = ckpt["hyper_parameters"], ckpt["state_dict"]
         cfg = from_container(hparams["config"])
-        _, self.net = build_networks(cfg.algo, tuple(hparams["image_shape"]), hparams["action_dim"])
+        _, self.net = build_networks(cfg.algo, tuple(hparams["obs_shape"]), hparams["action_dim"])
         self.net.load_state_dict({k[len("critic."):]: v for k, v in state.items() if k.startswith("critic.")})
         self.net.eval().to(device)
         self.mean, self.std = state["action_mean"].to(device), state["action_std"].to(device)
@@ -77,8 +77,8 @@ def evaluate_offline(data: str | Path, ckpt_path: str | Path, which: str = "val"
     ds = open_dataset(data)
     ckpt = load_checkpoint(ckpt_path)
     hparams = ckpt["hyper_parameters"]
-    if tuple(hparams["image_shape"]) != ds.image_shape or hparams["action_dim"] != ds.action_dim:
-        raise CheckpointError(f"{ckpt_path}: trained on images {tuple(hparams['image_shape'])} and "
+    if tuple(hparams["obs_shape"]) != ds.image_shape or hparams["action_dim"] != ds.action_dim:
+        raise CheckpointError(f"{ckpt_path}: trained on images {tuple(hparams['obs_shape'])} and "
                               f"{hparams['action_dim']}-D actions, but {data} has {ds.image_shape} and "
                               f"{ds.action_dim}-D")
     cfg = hparams["config"]

@@ -8,6 +8,7 @@ admits numpy arrays, dtypes and scalars and builtin containers and values only; 
 
 from __future__ import annotations
 
+import _compat_pickle
 import io
 import pickle
 from pathlib import Path
@@ -37,6 +38,11 @@ class RestrictedUnpickler(pickle.Unpickler):
         self.source = source
 
     def find_class(self, module: str, name: str) -> Any:
+        # protocols 0-2 write Python 2 names (`__builtin__.set`); map them as pickle itself would, then check
+        if (module, name) in _compat_pickle.NAME_MAPPING:
+            module, name = _compat_pickle.NAME_MAPPING[(module, name)]
+        elif module in _compat_pickle.IMPORT_MAPPING:
+            module = _compat_pickle.IMPORT_MAPPING[module]
         if (module, name) not in ALLOWED:
             raise UnsafePickleError(f"{self.source}: refused to load {module}.{name} (only numpy arrays and builtin "
                                     "containers are allowed in Bridge pickles; nothing was executed)")

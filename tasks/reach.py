@@ -17,7 +17,7 @@ import mujoco  # tasks/__init__.py has chosen the EGL backend
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from crl.tasks import collection_key, goal_index
+from crl.tasks import collection_key, goal_index, observation_kind
 from tasks.collect import collect_dataset, episode_sizes
 from tasks.rendering import offscreen_renderer
 from tasks.spaces import goal_observation_space
@@ -188,7 +188,8 @@ class ScriptedReacher:
 
 
 # ---------------------------------------------------------------------------------------- crl.tasks protocol
-def make_env(task_cfg: DictConfig, obs: str = "image") -> ReachEnv:
+def make_env(task_cfg: DictConfig, obs: str | None = None) -> ReachEnv:
+    obs = obs or observation_kind(task_cfg)
     return ReachEnv(task_cfg.image_size, task_cfg.horizon, task_cfg.num_eval_goals, obs, **task_options(task_cfg))
 
 

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from crl.tasks import collection_key, goal_index
+from crl.tasks import collection_key, goal_index, observation_kind
 from tasks.collect import collect_dataset, episode_sizes
 from tasks.rendering import offscreen_renderer
 from tasks.spaces import goal_observation_space
@@ -276,7 +276,8 @@ def task_options(task_cfg: DictConfig) -> dict[str, Any]:
     return check_options(dict(OmegaConf.to_container(task_cfg.options, resolve=True)))
 
 
-def make_env(task_cfg: DictConfig, obs: str = "image") -> RobosuiteGoalEnv:
+def make_env(task_cfg: DictConfig, obs: str | None = None) -> RobosuiteGoalEnv:
+    obs = obs or observation_kind(task_cfg)
     return RobosuiteGoalEnv(task_cfg.name, obs, task_cfg.image_size, task_cfg.horizon, task_cfg.num_eval_goals,
                             **task_options(task_cfg))
 

@@ -57,3 +57,45 @@ def test_one_coin_per_batch_with_probability():
             assert obs is base  # the whole batch is left alone when the coin says no
     assert abs(cropped / trials - 0.5) < 0.05
     assert maybe_random_crop(base, base, prob=0.0, pad=4, generator=g)[0] is base
+
+
+def _offsets_of(cropped: torch.Tensor, image: torch.Tensor, pad: int) -> list[tuple[int, int]]:
+    """Recover each crop's offset from where the image's centre pixel (unique value, never an edge) landed."""
+    size = image.shape[-1]
+    centre = image[0, 0, size // 2, size // 2]
+    found = []
+    for out in cropped:
+        rows, cols = torch.nonzero(out[0] == centre, as_tuple=True)
+        assert len(rows) == 1  # unique: the offset is identifiable
+        found.append((size // 2 - rows.item() + pad, size // 2 - cols.item() + pad))
+    return found
+
+
+def test_crop_offsets_are_uniform_over_all_offsets_and_the_centre_offset_is_the_identity():
+    from scipy.stats import chisquare
+
+    pad, size, n = 3, 16, 49 * 60  # 49 offsets, 60 expected per offset
+    image = torch.arange(float(size * size)).reshape(1, 1, size, size)  # every pixel distinct
+    cropped = random_crop(image.repeat(n, 1, 1, 1), pad, torch.Generator().manual_seed(11))
+    offsets = _offsets_of(cropped, image, pad)
+    counts = torch.zeros(2 * pad + 1, 2 * pad + 1)
+    for dy, dx in offsets:
+        assert 0 <= dy <= 2 * pad and 0 <= dx <= 2 * pad
+        counts[dy, dx] += 1
+    assert (counts > 0).all()  # every one of the (2p+1)^2 offsets occurs
+    assert chisquare(counts.flatten().numpy()).pvalue > 1e-3
+    centred = [i for i, o in enumerate(offsets) if o == (pad, pad)]
+    assert centred and all(torch.equal(cropped[i], image[0]) for i in centred)
+    shifted = [i for i, o in enumerate(offsets) if o != (pad, pad)]
+    assert all(not torch.equal(cropped[i], image[0]) for i in shifted)
+
+
+def test_crop_shifts_content_by_the_offset_with_replicated_edges():
+    pad, size = 2, 6
+    image = torch.arange(float(size * size)).reshape(1, 1, size, size)
+    cropped = random_crop(image.repeat(200, 1, 1, 1), pad, torch.Generator().manual_seed(0))
+    offsets = _offsets_of(cropped, image, pad)
+    for out, (dy, dx) in zip(cropped, offsets, strict=True):
+        rows = (torch.arange(size) + dy - pad).clamp(0, size - 1)  # replicate padding = clamped indices
+        cols = (torch.arange(size) + dx - pad).clamp(0, size - 1)
+        assert torch.equal(out[0], image[0, 0][rows][:, cols])

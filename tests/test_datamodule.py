@@ -1,6 +1,7 @@
 """Batches: uint8 images, a pure function of (seed, step), identical with or without worker processes."""
 
 import numpy as np
+import pytest
 import torch
 from torch.utils.data import DataLoader
 
@@ -53,3 +54,47 @@ def test_split_is_by_episode_and_validation_is_fixed(reach_dataset):
     for batch in dm.val_dataloader():  # every validation observation comes from a held-out episode
         images = batch["observation"].numpy()
         assert all(any(np.array_equal(img, ds.image[f]) for f in val_frames) for img in images[:3])
+
+
+def _indexed_dataset(path, episodes=4, length=120):
+    """Frames whose first pixel encodes their index, so a batch's images reveal which frames were drawn."""
+    from crl.data.format import DatasetWriter
+
+    with DatasetWriter(path, task="indexed", image_size=4, state_dim=1, action_low=-np.ones(2),
+                       action_high=np.ones(2)) as writer:
+        for e in range(episodes):
+            index = np.arange(e * length, (e + 1) * length)
+            image = np.zeros((length, 4, 4, 3), np.uint8)
+            image[:, 0, 0, 0], image[:, 0, 0, 1] = index % 256, index // 256
+            writer.add_episode(image=image, state=index[:, None].astype(np.float32),
+                               action=np.zeros((length, 2), np.float32))
+    return path
+
+
+def _frame(images):
+    return images[:, 0, 0, 0].long() + 256 * images[:, 0, 0, 1].long()
+
+
+def test_configured_goal_discount_and_sampling_reach_the_batches(tmp_path):
+    from crl.config import load_config
+
+    path = _indexed_dataset(tmp_path / "indexed")
+    mean_offset = {}
+    for overrides in (["data.goal_discount=0.5"], ["data.goal_discount=0.9"], ["data.goal_sampling=uniform"]):
+        cfg = load_config(["experiment=smoke", "data.batch_size=4000", "data.val_fraction=0", *overrides])
+        dm = GoalDataModule.from_config(path, cfg)
+        batch = next(iter(dm.train_dataloader()))
+        t, t1, goal = (_frame(batch[k]) for k in ("observation", "next_observation", "goal"))
+        assert torch.equal(t1, t + 1) and (goal >= t1).all() and (goal // 120 == t // 120).all()
+        mean_offset[overrides[0]] = (goal - t1).float().mean().item()
+    # truncated geometric: mean offset ~ gamma / (1 - gamma) far from episode ends: 1 and 9
+    assert mean_offset["data.goal_discount=0.5"] == pytest.approx(1.0, abs=0.15)
+    assert mean_offset["data.goal_discount=0.9"] == pytest.approx(8.5, abs=1.0)
+    assert mean_offset["data.goal_sampling=uniform"] > 25  # uniform over the remaining future of 120 frames
+
+
+def test_goal_discount_follows_the_algorithms_discount_unless_set():
+    from crl.config import load_config
+
+    assert load_config(["algo.discount=0.8"]).data.goal_discount == 0.8
+    assert load_config(["algo.discount=0.8", "data.goal_discount=0.95"]).data.goal_discount == 0.95

@@ -1,80 +1,311 @@
-"""The LightningModule's wiring of the paper's objectives, checked against hand-assembled pieces."""
+"""How the LightningModule wires the paper's objectives, each expectation computed by hand.
+
+The networks are tiny and initialised so that no output saturates (default init of the final layers instead of the
+cold 1e-12 one), so a wire crossed anywhere — the online critic where the target belongs, the positive goal where
+the rolled negative belongs, un-augmented inputs where augmented ones belong — changes the numbers. Expectations
+are assembled sample by sample from the network pieces (`critic.encoder`, `critic.phi[k]`, `critic.psi[k]`, the
+actor's mean) with BCE written out as softplus; no helper of `crl.module` or `crl.losses` computes them.
+
+Randomness is replayed from the same generator in the documented order: the augmentation coin, the crop offsets
+(when the coin says crop), the policy-action noise, then the noise of the TD target's next action.
+"""
 
 import copy
+import math
 
+import lightning as L
 import pytest
 import torch
+import torch.nn.functional as F
 
 from crl.config import load_config, to_container
-from crl.losses import td_critic_loss, td_importance_weight
-from crl.module import StableCRL
+from crl.module import _TRAIN_STREAM, StableCRL
+
+B, A, SIZE = 5, 2, 16  # batch, action dim, image size
 
 
-def tiny_module(*overrides):
-    cfg = load_config(["experiment=smoke", "algo.critic_final_init=0.5", "algo.actor_final_init=0.5", *overrides])
-    torch.manual_seed(0)
-    return StableCRL(to_container(cfg), (48, 48, 3), 2, [-1.0, -1.0], [1.0, 1.0])
+def tiny_module(*overrides, seed=0):
+    cfg = load_config(["experiment=smoke", "algo.mlp_width=8", "algo.mlp_depth=1", "algo.cnn_channels=[4,4,4]",
+                       "algo.critic_final_init=null", "algo.actor_final_init=null", "algo.policy_std=0.3",
+                       *overrides])
+    torch.manual_seed(seed)
+    return StableCRL(to_container(cfg), (SIZE, SIZE, 3), A, [-1.0] * A, [1.0] * A)
 
 
-def batch(b=4, seed=0):
+def float_batch(seed=0):
     g = torch.Generator().manual_seed(seed)
-    return (torch.rand(b, 3, 48, 48, generator=g), torch.rand(b, 2, generator=g) * 2 - 1,
-            torch.rand(b, 3, 48, 48, generator=g), torch.rand(b, 3, 48, 48, generator=g))
+    image = lambda: torch.rand(B, 3, SIZE, SIZE, generator=g)  # noqa: E731
+    return {"observation": image(), "action": torch.rand(B, A, generator=g) * 2 - 1,
+            "next_observation": image(), "goal": image()}
 
 
-def test_td_critic_uses_diagonal_positives_rolled_negatives_and_target_weights():
+def softplus(x):
+    return F.softplus(torch.as_tensor(x)).item()
+
+
+# ------------------------------------------------------------------------ the critic value, piece by piece
+def f(critic, s, a, g):
+    """[f_k(s, a, g) for each head k] = phi_k(CNN(s) || a) . psi_k(CNN(g)), one sample at a time."""
+    obs_features = critic.encoder(s[None])
+    goal_features = critic.encoder(g[None])
+    return [float(critic.phi[k](torch.cat([obs_features, a[None]], -1))[0]
+                  @ critic.psi[k](goal_features)[0]) for k in range(len(critic.phi))]
+
+
+def policy_mean(actor, s, g):
+    return actor(s[None], g[None])[0]
+
+
+def gaussian_log_prob(mean, action, std):
+    return float(sum(-((action - mean) ** 2) / (2 * std**2) - math.log(std) - 0.5 * math.log(2 * math.pi)))
+
+
+def replay_draws(seed, prob, pad):
+    """The generator's draws in the module's order: coin, crop offsets if cropping, actor noise, next-action noise."""
+    g = torch.Generator().manual_seed(seed)
+    coin = torch.rand((), generator=g).item()
+    offsets = torch.randint(0, 2 * pad + 1, (B, 2), generator=g) if prob > 0 and coin < prob else None
+    return offsets, torch.randn(B, A, generator=g), torch.randn(B, A, generator=g)
+
+
+def crop_by_hand(image, pad, dy, dx):
+    """Replicate-pad one (C, H, W) image and cut the (H, W) window whose top-left corner is (dy, dx)."""
+    padded = F.pad(image[None], (pad, pad, pad, pad), mode="replicate")[0]
+    return padded[:, dy:dy + SIZE, dx:dx + SIZE]
+
+
+@torch.no_grad()
+def expected_td_critic_loss(m, batch, next_noise):
+    s, a, s1 = batch["observation"], batch["action"], batch["next_observation"]
+    gamma, std, heads = m.algo.discount, m.algo.policy_std, len(m.critic.phi)
+    total, weights = 0.0, []
+    for i in range(B):
+        j = (i + 1) % B  # the negative goal of row i: the next sample's next observation
+        next_action = policy_mean(m.actor, s1[i], s1[j]) + std * next_noise[i]  # a'_i ~ pi(. | s'_i, s'_{i+1})
+        w = min(math.exp(min(f(m.target_critic, s1[i], next_action, s1[j]))), m.algo.max_importance_weight)
+        weights.append(w)
+        positive, negative = f(m.critic, s[i], a[i], s1[i]), f(m.critic, s[i], a[i], s1[j])
+        for k in range(heads):
+            total += ((1 - gamma) * softplus(-positive[k]) + gamma * w * softplus(-negative[k])
+                      + softplus(negative[k]))
+    return total / (B * heads), weights
+
+
+@torch.no_grad()
+def expected_actor_loss(m, batch, offsets, actor_noise):
+    s, a, g = batch["observation"], batch["action"], batch["goal"]
+    lam, std, pad = m.algo.bc_coef, m.algo.policy_std, m.algo.augment_pad
+    bc, q = 0.0, 0.0
+    for i in range(B):
+        if offsets is None:
+            s_bc, g_bc = s[i], g[i]
+        else:  # one offset per sample, shared by its observation and goal
+            dy, dx = offsets[i].tolist()
+            s_bc, g_bc = crop_by_hand(s[i], pad, dy, dx), crop_by_hand(g[i], pad, dy, dx)
+        bc += -gaussian_log_prob(policy_mean(m.actor, s_bc, g_bc), a[i], std)
+        sampled = policy_mean(m.actor, s[i], g[i]) + std * actor_noise[i]  # the Q term sees the original inputs
+        q += min(f(m.critic, s[i], sampled, g[i]))
+    return lam * bc / B - (1 - lam) * q / B
+
+
+def perturb_(network, scale=0.15, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in network.parameters():
+            p.add_(scale * torch.randn(p.shape, generator=g))
+
+
+# ------------------------------------------------------------------------------------------------ critic
+def test_td_critic_loss_by_hand_with_target_weights_at_the_rolled_negative():
     m = tiny_module()
-    with torch.no_grad():  # make the target differ from the online critic
-        for p in m.target_critic.parameters():
-            p.add_(0.01 * torch.randn_like(p))
-    obs, action, next_obs, goal = batch()
-    loss, metrics = m.critic_objective(obs, action, next_obs, goal, torch.Generator().manual_seed(5))
-
-    c, t = m.critic, m.target_critic
-    pos = torch.stack([c(obs[i:i + 1], action[i:i + 1], next_obs[i:i + 1])[0] for i in range(4)])
-    neg = torch.stack([c(obs[i:i + 1], action[i:i + 1], next_obs[(i + 1) % 4:(i + 1) % 4 + 1])[0] for i in range(4)])
-    g = torch.Generator().manual_seed(5)
-    neg_goal = next_obs.roll(-1, 0)
-    next_action = m.actor.sample(m.actor(next_obs, neg_goal), g)
-    weight = td_importance_weight(t(next_obs, next_action, neg_goal), 20.0)
-    expected, _ = td_critic_loss(pos, neg, weight, 0.99)
-    torch.testing.assert_close(loss, expected, rtol=1e-5, atol=1e-6)
-    assert metrics["critic/importance_weight"].item() == pytest.approx(weight.mean().item(), rel=1e-5)
+    perturb_(m.target_critic)  # the target now differs from the online critic
+    batch = float_batch()
+    _, actor_noise, next_noise = replay_draws(7, m.algo.augment_prob, m.algo.augment_pad)
+    _, loss, metrics = m.compute_losses(batch, torch.Generator().manual_seed(7))
+    expected, weights = expected_td_critic_loss(m, batch, next_noise)
+    # the test has power only if the weights are unclamped and differ between samples
+    assert all(0.05 < w < m.algo.max_importance_weight for w in weights)
+    assert max(weights) - min(weights) > 0.1
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    assert metrics["critic/importance_weight"].item() == pytest.approx(sum(weights) / B, rel=1e-5)
 
 
-def test_critic_loss_sends_no_gradient_to_actor_or_target():
+def test_importance_weight_is_clamped_at_the_configured_maximum():
+    batch = float_batch()
+    _, _, next_noise = replay_draws(3, 0.5, 4)
+    unclamped = sorted(expected_td_critic_loss(tiny_module(), batch, next_noise)[1])
+    cap = (unclamped[1] + unclamped[2]) / 2  # between the second and third smallest: three of five clamped
+    m = tiny_module(f"algo.max_importance_weight={cap}")
+    _, loss, metrics = m.compute_losses(batch, torch.Generator().manual_seed(3))
+    expected, weights = expected_td_critic_loss(m, batch, next_noise)
+    assert weights.count(cap) == 3
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    assert metrics["critic/importance_weight"].item() == pytest.approx(sum(weights) / B, rel=1e-5)
+
+
+def test_td_discount_reaches_the_loss():
+    for gamma in (0.5, 0.9):
+        m = tiny_module(f"algo.discount={gamma}")
+        batch = float_batch()
+        _, _, next_noise = replay_draws(0, m.algo.augment_prob, m.algo.augment_pad)
+        _, loss, _ = m.compute_losses(batch, torch.Generator().manual_seed(0))
+        assert loss.item() == pytest.approx(expected_td_critic_loss(m, batch, next_noise)[0], rel=1e-5)
+
+
+@pytest.mark.parametrize("twins", [True, False])
+def test_mc_critic_contrasts_each_sample_with_its_relabelled_goal(twins):
+    m = tiny_module("algo.critic_objective=mc", f"algo.twin_critics={str(twins).lower()}")
+    assert not hasattr(m, "target_critic")
+    assert len(m.critic.phi) == (2 if twins else 1)
+    batch = float_batch()
+    _, loss, metrics = m.compute_losses(batch, torch.Generator().manual_seed(0))
+    s, a, g = batch["observation"], batch["action"], batch["goal"]
+    with torch.no_grad():
+        logits = [[f(m.critic, s[i], a[i], g[j]) for j in range(B)] for i in range(B)]  # [i][j][k]
+    heads = len(m.critic.phi)
+    total = 0.0
+    for i in range(B):
+        for k in range(heads):
+            total += softplus(-logits[i][i][k])  # the positive: sample i's own relabelled future goal
+            total += sum(softplus(logits[i][j][k]) for j in range(B) if j != i) / (B - 1)
+    assert loss.item() == pytest.approx(total / (B * B * heads), rel=1e-5)  # the authors' mean over B^2 pairs
+    diagonal = [min(logits[i][i]) for i in range(B)]
+    assert metrics["critic/logits_pos"].item() == pytest.approx(sum(diagonal) / B, rel=1e-5)
+
+
+def test_critic_loss_sends_no_gradient_to_the_actor_or_the_target():
     m = tiny_module()
-    loss, _ = m.critic_objective(*batch(), torch.Generator().manual_seed(0))
+    _, loss, _ = m.compute_losses(float_batch(), torch.Generator().manual_seed(0))
     loss.backward()
     assert all(p.grad is None for p in m.actor.parameters())
     assert all(p.grad is None for p in m.target_critic.parameters())
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.critic.parameters())
+    assert all(p.grad is not None for p in m.critic.parameters())
 
 
-def test_actor_loss_moves_the_actor_but_not_the_critic():
-    m = tiny_module()
-    obs, action, _, goal = batch()
-    loss, metrics = m.actor_objective(obs, action, goal, torch.Generator().manual_seed(0))
+# ------------------------------------------------------------------------------------------------- actor
+@pytest.mark.parametrize("seed", range(4))
+def test_actor_loss_by_hand_bc_on_cropped_inputs_q_on_original_inputs(seed):
+    m = tiny_module("algo.augment_prob=1.0", "algo.augment_pad=2", "algo.bc_coef=0.3")
+    batch = float_batch(seed)
+    offsets, actor_noise, _ = replay_draws(seed, 1.0, 2)
+    assert offsets is not None and (offsets != 2).any()  # some crop moves the image
+    loss, _, metrics = m.compute_losses(batch, torch.Generator().manual_seed(seed))
+    assert loss.item() == pytest.approx(expected_actor_loss(m, batch, offsets, actor_noise), rel=1e-5, abs=1e-6)
+    assert metrics["actor/loss"].item() == pytest.approx(loss.item())
+
+
+def test_augmentation_probability_decides_the_coin():
+    m = tiny_module("algo.augment_prob=0.3", "algo.augment_pad=3")
+    batch = float_batch()
+    coins = {}
+    for seed in range(40):
+        coins[seed] = torch.rand((), generator=torch.Generator().manual_seed(seed)).item()
+        offsets, actor_noise, _ = replay_draws(seed, 0.3, 3)
+        loss, _, _ = m.compute_losses(batch, torch.Generator().manual_seed(seed))
+        assert loss.item() == pytest.approx(expected_actor_loss(m, batch, offsets, actor_noise), rel=1e-5, abs=1e-6)
+    # every branch was exercised: crop (< 0.3), no crop although 0.5 would crop, no crop
+    assert any(c < 0.3 for c in coins.values()) and any(0.3 <= c < 0.5 for c in coins.values())
+    assert any(c >= 0.5 for c in coins.values())
+
+
+def test_actor_loss_sends_no_gradient_into_the_critic():
+    m = tiny_module("algo.augment_prob=1.0")
+    loss, _, _ = m.compute_losses(float_batch(), torch.Generator().manual_seed(0))
     loss.backward()
-    assert all(p.grad is None for p in m.critic.parameters())
-    assert all(p.requires_grad for p in m.critic.parameters())  # frozen only for the actor's step
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.actor.parameters())
-    expected = 0.05 * metrics["actor/bc_loss"] - 0.95 * metrics["actor/q"]
-    torch.testing.assert_close(loss.detach(), expected)
+    assert all(p.grad is None or not p.grad.any() for p in m.critic.parameters())
+    assert all(p.requires_grad for p in m.critic.parameters())  # frozen only while the actor's loss is built
+    assert all(p.grad is not None for p in m.actor.parameters())
 
 
 def test_actor_q_term_pulls_the_policy_toward_higher_critic_values():
     m = tiny_module("algo.bc_coef=0.0", "algo.augment_prob=0.0")
-    obs, action, _, goal = batch()
+    batch = float_batch()
+    s, g = batch["observation"], batch["goal"]
     opt = torch.optim.SGD(m.actor.parameters(), lr=0.05)
-    before = m.critic(obs, m.actor(obs, goal), goal).min(-1).values.mean().item()
+    before = m.critic(s, m.actor(s, g), g).min(-1).values.mean().item()
     for step in range(20):
         opt.zero_grad()
-        loss, _ = m.actor_objective(obs, action, goal, torch.Generator().manual_seed(step))
+        loss, _, _ = m.compute_losses(batch, torch.Generator().manual_seed(step))
         loss.backward()
         opt.step()
-    after = m.critic(obs, m.actor(obs, goal), goal).min(-1).values.mean().item()
+    after = m.critic(s, m.actor(s, g), g).min(-1).values.mean().item()
     assert after > before
+
+
+# ----------------------------------------------------------------------------------------- one whole step
+class _OneBatch(torch.utils.data.IterableDataset):
+    def __init__(self, batch):
+        self.batch = batch
+
+    def __iter__(self):
+        while True:
+            yield self.batch
+
+
+def uint8_batch(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    image = lambda: torch.randint(0, 256, (B, SIZE, SIZE, 3), generator=g, dtype=torch.uint8)  # noqa: E731
+    return {"observation": image(), "action": torch.rand(B, A, generator=g) * 2 - 1,
+            "next_observation": image(), "goal": image()}
+
+
+def fit(module, batch, steps):
+    trainer = L.Trainer(max_steps=steps, accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
+    loader = torch.utils.data.DataLoader(_OneBatch(batch), batch_size=None)
+    trainer.fit(module, train_dataloaders=loader)
+    return trainer
+
+
+def sgd_pair(module, actor_lr=0.05, critic_lr=0.02):
+    # plain SGD so that the size of every gradient shows in the parameters (Adam's first steps are ~sign(grad))
+    return (torch.optim.SGD(module.actor.parameters(), lr=actor_lr),
+            torch.optim.SGD(module.critic.parameters(), lr=critic_lr))
+
+
+def test_a_training_step_steps_actor_then_critic_on_losses_computed_before_either_step_then_the_target():
+    m = tiny_module("algo.augment_prob=0.5", "algo.target_tau=0.1")
+    perturb_(m.target_critic)
+    reference = copy.deepcopy(m)
+    m.configure_optimizers = lambda: sgd_pair(m)
+    batch = uint8_batch()
+    trainer = fit(m, batch, steps=3)
+    assert trainer.global_step == 3
+
+    actor_opt, critic_opt = sgd_pair(reference)
+    for step in range(3):  # each step's randomness comes from the generator of (seed, stream, rank, step)
+        loss_actor, loss_critic, _ = reference.compute_losses(reference.prepare_batch(batch),
+                                                              reference._generator(_TRAIN_STREAM, step))
+        actor_opt.zero_grad()
+        critic_opt.zero_grad()
+        loss_actor.backward()
+        loss_critic.backward()
+        actor_opt.step()
+        critic_opt.step()
+        with torch.no_grad():
+            for t, p in zip(reference.target_critic.parameters(), reference.critic.parameters(), strict=True):
+                t.mul_(0.9).add_(0.1 * p)
+    for name, value in reference.state_dict().items():
+        torch.testing.assert_close(m.state_dict()[name], value, rtol=1e-5, atol=1e-6, msg=name)
+
+
+def test_adam_optimisers_take_the_configured_learning_rates():
+    m = tiny_module("algo.actor_lr=0.001", "algo.critic_lr=0.002")
+    actor_opt, critic_opt = m.configure_optimizers()
+    assert isinstance(actor_opt, torch.optim.Adam) and isinstance(critic_opt, torch.optim.Adam)
+    assert actor_opt.param_groups[0]["lr"] == 0.001 and critic_opt.param_groups[0]["lr"] == 0.002
+    assert {id(p) for g in actor_opt.param_groups for p in g["params"]} == {id(p) for p in m.actor.parameters()}
+    assert {id(p) for g in critic_opt.param_groups for p in g["params"]} == {id(p) for p in m.critic.parameters()}
+
+
+def test_step_randomness_depends_on_seed_stream_and_step_only():
+    m = tiny_module()
+    draw = lambda gen: torch.rand(4, generator=gen)  # noqa: E731
+    assert torch.equal(draw(m._generator(_TRAIN_STREAM, 3)), draw(m._generator(_TRAIN_STREAM, 3)))
+    assert not torch.equal(draw(m._generator(_TRAIN_STREAM, 3)), draw(m._generator(_TRAIN_STREAM, 4)))
+    assert not torch.equal(draw(m._generator(_TRAIN_STREAM, 3)), draw(m._generator(_TRAIN_STREAM + 1, 3)))
+    other_seed = tiny_module("seed=1")
+    assert not torch.equal(draw(m._generator(_TRAIN_STREAM, 3)), draw(other_seed._generator(_TRAIN_STREAM, 3)))
 
 
 def test_polyak_update():
@@ -89,9 +320,12 @@ def test_polyak_update():
         torch.testing.assert_close(value, 0.75 * old[key] + 0.25 * online[key])
 
 
-def test_mc_variant_has_no_target_critic_and_single_head_option():
-    m = tiny_module("algo.critic_objective=mc", "algo.twin_critics=false")
-    assert not hasattr(m, "target_critic")
-    assert len(m.critic.phi) == 1
-    loss, metrics = m.critic_objective(*batch(), torch.Generator().manual_seed(0))
-    assert loss.ndim == 0 and "critic/binary_accuracy" in metrics
+def test_actions_are_standardised_by_the_stored_statistics():
+    cfg = load_config(["experiment=smoke"])
+    m = StableCRL(to_container(cfg), (SIZE, SIZE, 3), A, [-1.0] * A, [1.0] * A,
+                  action_stats={"mean": [0.5, -1.0], "std": [2.0, 0.5]})
+    batch = uint8_batch()
+    batch["action"] = torch.tensor([[1.5, 0.0]] * B)
+    prepared = m.prepare_batch(batch)
+    torch.testing.assert_close(prepared["action"], torch.tensor([[0.5, 2.0]] * B))
+    torch.testing.assert_close(prepared["observation"], batch["observation"].permute(0, 3, 1, 2).float() / 255)

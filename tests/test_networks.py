@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from crl.config import load_config
-from crl.networks import ConvEncoder, GaussianActor, build_networks
+from crl.networks import ConvEncoder, GaussianActor, RlkitLayerNorm, build_networks
 
 
 def test_cnn_output_is_64x6x6_at_48_pixels():
@@ -21,26 +21,77 @@ def test_cnn_layernorm_is_optional():
     assert not any(isinstance(m, nn.LayerNorm) for m in ConvEncoder(3, 48, layernorm=False).modules())
 
 
-@pytest.mark.parametrize("r", [1e-12, 1e-4])
-def test_cold_init_ranges(r):
-    cfg = load_config([f"algo.critic_final_init={r}", "algo.mlp_width=32", "algo.mlp_depth=2"])
+def assert_symmetric_uniform(weight: torch.Tensor, bound: float, name: str):
+    """Drawn from the whole of Unif[-bound, bound]: both signs, extremes near the bound, never beyond it."""
+    assert weight.abs().max().item() <= bound, name
+    assert weight.max().item() > 0.8 * bound and weight.min().item() < -0.8 * bound, name
+    assert abs(weight.mean().item()) < 0.2 * bound, name
+
+
+@pytest.mark.parametrize("critic_r, actor_r", [(1e-12, 1e-3), (1e-4, 1e-2)])
+def test_cold_init_ranges_of_critic_and_actor_are_configured_separately(critic_r, actor_r):
+    cfg = load_config([f"algo.critic_final_init={critic_r}", f"algo.actor_final_init={actor_r}",
+                       "algo.mlp_width=32", "algo.mlp_depth=2"])
     actor, critic = build_networks(cfg.algo, (48, 48, 3), 2)
-    for head in [*critic.phi, *critic.psi]:
+    for k, head in enumerate([*critic.phi, *critic.psi]):
         final = head[-1]
-        assert final.weight.abs().max().item() <= r
-        assert final.weight.abs().max().item() > r / 10  # drawn from the whole range, not zeroed
+        assert_symmetric_uniform(final.weight, critic_r, f"critic head {k}")
         assert torch.all(final.bias == 0)
-        hidden = head[0]
-        assert hidden.weight.abs().max().item() > 1e-3  # only the final layer is cold
-    assert actor.mean_head[-1].weight.abs().max().item() <= 1e-3
+        assert head[0].weight.abs().max().item() > 1e-2  # only the final layer is cold
+    assert_symmetric_uniform(actor.mean_head[-1].weight, actor_r, "actor mean head")
 
 
-def test_mlp_width_depth_and_layernorm_follow_config():
-    cfg = load_config(["algo.mlp_width=32", "algo.mlp_depth=3", "algo.layernorm=true"])
+def test_critic_mlps_follow_the_authors_layout_by_default():
+    cfg = load_config(["algo.mlp_width=32", "algo.mlp_depth=3"])
     _, critic = build_networks(cfg.algo, (48, 48, 3), 2)
-    linears = [m for m in critic.phi[0] if isinstance(m, nn.Linear)]
+    head = critic.phi[0]
+    linears = [m for m in head if isinstance(m, nn.Linear)]
     assert [layer.out_features for layer in linears] == [32, 32, 32, 16]
+    # rlkit's LayerNorm after every hidden layer but the last, before its ReLU; no torch LayerNorm
+    kinds = [type(m).__name__ for m in head]
+    assert kinds == ["Linear", "RlkitLayerNorm", "ReLU", "Linear", "RlkitLayerNorm", "ReLU", "Linear", "ReLU",
+                     "Linear"]
+    for layer in linears[:-1]:  # xavier-uniform with ReLU gain: bound sqrt(6 / (fan_in + fan_out)) * sqrt(2)
+        bound = math.sqrt(2) * math.sqrt(6 / (layer.in_features + layer.out_features))
+        assert_symmetric_uniform(layer.weight, bound, "critic hidden")
+        assert torch.all(layer.bias == 0)
+
+
+def test_torch_layernorm_option_and_layernorm_off():
+    cfg = load_config(["algo.mlp_width=32", "algo.mlp_depth=3", "algo.critic_layernorm=torch"])
+    _, critic = build_networks(cfg.algo, (48, 48, 3), 2)
     assert sum(isinstance(m, nn.LayerNorm) for m in critic.phi[0]) == 3
+    cfg = load_config(["algo.mlp_width=32", "algo.mlp_depth=3", "algo.layernorm=false"])
+    actor, critic = build_networks(cfg.algo, (48, 48, 3), 2)
+    for net in (critic, actor):
+        assert not any(isinstance(m, (nn.LayerNorm, RlkitLayerNorm)) for m in net.modules())
+
+
+def test_rlkit_layernorm_by_hand():
+    norm = RlkitLayerNorm(3)
+    with torch.no_grad():
+        norm.bias.copy_(torch.tensor([0.5, 0.0, -0.5]))
+    x = torch.tensor([[1.0, 2.0, 6.0]])
+    mean, std = 3.0, math.sqrt(((1 - 3) ** 2 + (2 - 3) ** 2 + (6 - 3) ** 2) / 2)  # unbiased: divide by n - 1
+    expected = [(1 - mean) / (std + 1e-6) + 0.5, (2 - mean) / (std + 1e-6), (6 - mean) / (std + 1e-6) - 0.5]
+    assert norm(x)[0].tolist() == pytest.approx(expected, rel=1e-6)
+    assert [name for name, _ in norm.named_parameters()] == ["bias"]  # no gain
+
+
+def test_actor_fully_connected_layers_follow_the_authors_uniform_init():
+    cfg = load_config(["algo.mlp_width=256", "algo.mlp_depth=2"])
+    actor, _ = build_networks(cfg.algo, (48, 48, 3), 2)
+    linears = [m for m in actor.mean_head if isinstance(m, nn.Linear)]
+    for layer in linears:  # hidden and final: weights and biases ~ Unif[-1e-3, 1e-3]
+        assert_symmetric_uniform(layer.weight, 1e-3, "actor weight")
+        if layer.bias.numel() >= 100:
+            assert_symmetric_uniform(layer.bias, 1e-3, "actor bias")
+        assert layer.bias.abs().max() <= 1e-3 and (layer.bias != 0).all()
+    assert sum(isinstance(m, nn.LayerNorm) for m in actor.mean_head) == 2  # torch LayerNorm after every hidden
+    cfg = load_config(["algo.mlp_width=256", "algo.mlp_depth=2", "algo.actor_hidden_init=null"])
+    actor, _ = build_networks(cfg.algo, (48, 48, 3), 2)
+    hidden = actor.mean_head[0]
+    assert hidden.weight.abs().max().item() > 1e-2  # PyTorch's default (kaiming-uniform, a=sqrt(5))
 
 
 def test_twin_heads_are_independent_and_share_one_cnn():

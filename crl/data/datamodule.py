@@ -20,23 +20,30 @@ from crl.data.sampling import TransitionSampler, split_episodes
 _TRAIN, _VAL = 0, 1  # stream ids mixed into the seeds
 
 
-def gather_batch(dataset: EpisodeDataset, indices: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    """Frame indices -> tensors. Images stay uint8 (B, H, W, 3); they are scaled on the device."""
+def gather_batch(dataset: EpisodeDataset, indices: dict[str, np.ndarray], field: str = "image"
+                 ) -> dict[str, torch.Tensor]:
+    """Frame indices -> tensors of the observed `field`: uint8 images (B, H, W, 3), scaled on the device, or
+    float states (B, S)."""
+    frames = getattr(dataset, field)
     t = indices["observation"]
     return {
-        "observation": torch.from_numpy(dataset.image[t]),
+        "observation": torch.from_numpy(np.asarray(frames[t])),
         "action": torch.from_numpy(np.asarray(dataset.action[t])),
-        "next_observation": torch.from_numpy(dataset.image[indices["next_observation"]]),
-        "goal": torch.from_numpy(dataset.image[indices["goal"]]),
+        "next_observation": torch.from_numpy(np.asarray(frames[indices["next_observation"]])),
+        "goal": torch.from_numpy(np.asarray(frames[indices["goal"]])),
     }
 
 
-def action_statistics(dataset: EpisodeDataset, episodes: np.ndarray) -> dict[str, list[float]]:
-    """Per-dimension mean and std of the actions of `episodes` (the training split), std floored at 1e-6."""
+def field_statistics(dataset: EpisodeDataset, episodes: np.ndarray, field: str) -> dict[str, list[float]]:
+    """Per-dimension mean and std of a frame field over `episodes` (the training split), std floored at 1e-6."""
     bounds = dataset.episode_bounds
-    actions = np.concatenate([np.asarray(dataset.action[bounds[e]:bounds[e + 1]]) for e in episodes])
-    mean, std = actions.mean(axis=0), np.maximum(actions.std(axis=0), 1e-6)
+    values = np.concatenate([np.asarray(getattr(dataset, field)[bounds[e]:bounds[e + 1]]) for e in episodes])
+    mean, std = values.mean(axis=0), np.maximum(values.std(axis=0), 1e-6)
     return {"mean": mean.astype(float).tolist(), "std": std.astype(float).tolist()}
+
+
+def action_statistics(dataset: EpisodeDataset, episodes: np.ndarray) -> dict[str, list[float]]:
+    return field_statistics(dataset, episodes, "action")
 
 
 class BatchStream(IterableDataset):
@@ -46,8 +53,9 @@ class BatchStream(IterableDataset):
     """
 
     def __init__(self, path: Path, episodes: np.ndarray, batch_size: int, goal_sampling: str, discount: float,
-                 seed: int, stream: int, start_step: int = 0, num_steps: int | None = None, rank: int = 0):
-        self.path, self.episodes, self.batch_size = path, episodes, batch_size
+                 seed: int, stream: int, start_step: int = 0, num_steps: int | None = None, rank: int = 0,
+                 field: str = "image"):
+        self.path, self.episodes, self.batch_size, self.field = path, episodes, batch_size, field
         self.goal_sampling, self.discount, self.seed, self.stream = goal_sampling, discount, seed, stream
         self.start_step, self.num_steps, self.rank = start_step, num_steps, rank
         self._dataset: EpisodeDataset | None = None
@@ -64,7 +72,7 @@ class BatchStream(IterableDataset):
     def batch(self, step: int) -> dict[str, torch.Tensor]:
         dataset, sampler = self._open()
         rng = np.random.default_rng([self.seed, self.stream, self.rank, step])
-        return gather_batch(dataset, sampler.sample(rng, self.batch_size))
+        return gather_batch(dataset, sampler.sample(rng, self.batch_size), self.field)
 
     def __iter__(self):
         info = get_worker_info()
@@ -83,24 +91,42 @@ class BatchStream(IterableDataset):
 
 
 class GoalDataModule(L.LightningDataModule):
+    """Batches of (observation, action, next observation, future goal) from a dataset folder.
+
+    `obs` chooses what is observed: "image" (the `image` field) or "state" (the `state` field, whose training-split
+    statistics are exposed as `state_stats` for the networks to standardise by). `batch_size` is the global batch:
+    each of the `world_size` processes of a multi-device run draws batch_size / world_size of it.
+    """
+
     def __init__(self, path: str | Path, batch_size: int, goal_sampling: str, goal_discount: float,
-                 val_fraction: float, val_batches: int, num_workers: int, seed: int, normalize_actions: bool = False):
+                 val_fraction: float, val_batches: int, num_workers: int, seed: int, normalize_actions: bool = False,
+                 obs: str = "image"):
         super().__init__()
         self.path = Path(path).expanduser()
         self.batch_size, self.goal_sampling, self.goal_discount = batch_size, goal_sampling, goal_discount
         self.val_fraction, self.val_batches, self.num_workers, self.seed = val_fraction, val_batches, num_workers, seed
+        if obs not in ("image", "state"):
+            raise ValueError(f"obs: expected 'image' or 'state', got {obs!r}")
+        self.field = obs
         self.dataset = open_dataset(self.path)  # validate early: a bad dataset fails before any run folder exists
         self.train_episodes, self.val_episodes = split_episodes(self.dataset.num_episodes, val_fraction, seed)
         self.action_stats = action_statistics(self.dataset, self.train_episodes) if normalize_actions else None
+        self.state_stats = field_statistics(self.dataset, self.train_episodes, "state") if obs == "state" else None
 
     @classmethod
-    def from_config(cls, path: str | Path, data_cfg, seed: int, **overrides) -> GoalDataModule:
-        """From a `DataConfig`; keyword overrides replace single settings (the benchmark turns validation off)."""
-        kwargs = dict(batch_size=data_cfg.batch_size, goal_sampling=data_cfg.goal_sampling.value,
-                      goal_discount=data_cfg.goal_discount, val_fraction=data_cfg.val_fraction,
-                      val_batches=data_cfg.val_batches, num_workers=data_cfg.num_workers,
-                      normalize_actions=data_cfg.normalize_actions)
-        return cls(path, seed=seed, **(kwargs | overrides))
+    def from_config(cls, path: str | Path, cfg, **overrides) -> GoalDataModule:
+        """From a run config (`data.*`, `task.obs`, `seed`); keyword overrides replace single settings (the
+        benchmark turns validation off)."""
+        d = cfg.data
+        kwargs = dict(batch_size=d.batch_size, goal_sampling=d.goal_sampling.value, goal_discount=d.goal_discount,
+                      val_fraction=d.val_fraction, val_batches=d.val_batches, num_workers=d.num_workers,
+                      normalize_actions=d.normalize_actions, obs=cfg.task.obs.value, seed=cfg.seed)
+        return cls(path, **(kwargs | overrides))
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        """(H, W, 3) for images, (S,) for states."""
+        return self.dataset.image_shape if self.field == "image" else tuple(self.dataset.state.shape[1:])
 
     @property
     def image_shape(self) -> tuple[int, int, int]:
@@ -111,9 +137,11 @@ class GoalDataModule(L.LightningDataModule):
         return self.dataset.action_dim
 
     def _stream(self, episodes: np.ndarray, stream: int, start: int, num: int | None) -> BatchStream:
-        rank = self.trainer.global_rank if self.trainer is not None else 0
-        return BatchStream(self.path, episodes, self.batch_size, self.goal_sampling, self.goal_discount,
-                           self.seed, stream, start, num, rank)
+        rank, world = (self.trainer.global_rank, self.trainer.world_size) if self.trainer is not None else (0, 1)
+        if self.batch_size % world:
+            raise ValueError(f"data.batch_size: {self.batch_size} does not split evenly over {world} processes")
+        return BatchStream(self.path, episodes, self.batch_size // world, self.goal_sampling, self.goal_discount,
+                           self.seed, stream, start, num, rank, self.field)
 
     def train_dataloader(self) -> DataLoader:
         # Lightning restores a checkpoint's step before it asks for this loader, so a resumed run starts

@@ -14,7 +14,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from crl.tasks import collection_key
+from crl.tasks import collection_key, observation_kind
 from tasks.collect import collect_dataset, episode_sizes
 from tasks.tabletop.env import DEFAULTS, TabletopEnv, check_options
 from tasks.tabletop.policies import MixedDataPolicy
@@ -28,7 +28,8 @@ def task_options(task_cfg: DictConfig) -> dict[str, Any]:
     return check_options(dict(OmegaConf.to_container(task_cfg.options, resolve=True)))
 
 
-def make_env(task_cfg: DictConfig, obs: str = "image") -> TabletopEnv:
+def make_env(task_cfg: DictConfig, obs: str | None = None) -> TabletopEnv:
+    obs = obs or observation_kind(task_cfg)
     return TabletopEnv(task_cfg.name, obs, task_cfg.image_size, task_cfg.horizon, task_cfg.num_eval_goals,
                        **task_options(task_cfg))
 

@@ -1,0 +1,9 @@
+# Every piece of the fast path that measured faster on 2 CPU cores (docs/performance.md). bf16 autocast keeps the
+# losses, logits and TD weights in fp32.
+trainer:
+  precision: bf16-mixed
+perf:
+  share_encodings: true
+  channels_last: false
+  compile: false
+  adam: foreach

@@ -1,0 +1,8 @@
+# The authors' setting: fp32, plain eager PyTorch, every forward pass of its own.
+trainer:
+  precision: 32-true
+perf:
+  share_encodings: false
+  channels_last: false
+  compile: false
+  adam: default

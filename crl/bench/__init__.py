@@ -1,0 +1,104 @@
+"""Benchmarks.
+
+    python -m crl.bench [overrides]                      one training configuration: the full loop's ms/step
+    python -m crl.bench suite=speed [bench.*=...]        the speed table of docs/performance.md
+    python -m crl.bench suite=precision [overrides]      fp32 against bf16 critic gradients on one batch
+    python -m crl.bench latency=<file.ckpt|.pt|.onnx>    batch-1 select_action latency
+
+`overrides` are `crl.train`'s (`experiment=`, `perf=fast`, `algo.mlp_width=1024`, ...). Keys of the benchmark itself:
+`bench.steps` (timed steps, default 20), `bench.warmup` (default 5), `bench.action_dim` (default 5),
+`bench.repeats` (latency calls, default 500), `bench.out` (write the results as JSON there), and for
+`suite=speed` `bench.grid` (`full`, the default, or `small`: batch 256 and 48 px only).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+BENCH_KEYS = {"bench.steps": int, "bench.warmup": int, "bench.action_dim": int, "bench.repeats": int,
+              "bench.out": str, "bench.grid": str}
+SUITES = ("step", "speed", "precision")
+
+
+def _split(argv: list[str]) -> tuple[dict, list[str]]:
+    from crl.config import ConfigError
+
+    own, rest = {}, []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if key in BENCH_KEYS or key in ("suite", "latency"):
+            if not sep or not value:
+                raise ConfigError(f"{key}: expected {key}=<value>")
+            try:
+                own[key] = BENCH_KEYS.get(key, str)(value)
+            except ValueError as exc:
+                raise ConfigError(f"{key}: expected an integer, got {value!r}") from exc
+        else:
+            rest.append(arg)
+    if own.get("suite", "step") not in SUITES:
+        raise ConfigError(f"suite: unknown suite '{own['suite']}'; choose one of: {', '.join(SUITES)}")
+    return own, rest
+
+
+def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
+    """The full loop and the bare reference for one configuration."""
+    import tempfile
+
+    from crl.bench.step import synthetic_dataset, time_full_loop, time_reference_step
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = synthetic_dataset(Path(tmp) / "data", cfg.task.image_size, action_dim)
+        full = time_full_loop(cfg, path, steps, warmup)
+    obs_shape = (cfg.task.image_size,) * 2 + (3,) if cfg.task.obs.value == "image" else (12,)
+    reference = time_reference_step(cfg, obs_shape, action_dim, steps, warmup, full["device"])
+    return {"full_ms": full["ms"], "reference_ms": reference["ms"], "outside_share": full["outside_share"],
+            "device": full["device"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from crl.config import ConfigError, load_config
+
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__.strip())
+        return 0
+    try:
+        own, rest = _split(argv)
+        if "latency" in own:
+            from crl.bench.step import latency
+
+            result = latency(own["latency"], own.get("bench.repeats", 500))
+            print(f"{own['latency']}: batch-1 select_action median {result['median_ms']:.3f} ms, p90 "
+                  f"{result['p90_ms']:.3f} ms (mean {result['mean_ms']:.3f} ms, {result['repeats']} calls, "
+                  f"{result['threads']} torch threads)")
+            return 0
+        suite = own.get("suite", "step")
+        steps, warmup = own.get("bench.steps", 20), own.get("bench.warmup", 5)
+        action_dim = own.get("bench.action_dim", 5)
+        if suite == "speed":
+            from crl.bench.speed import run_speed_suite
+
+            result = run_speed_suite(rest, steps, warmup, action_dim, own.get("bench.grid", "full"))
+        else:
+            cfg = load_config(rest)
+            if suite == "precision":
+                from crl.bench.precision import run
+
+                result = run(cfg, steps=own.get("bench.steps", 50))
+            else:
+                result = run_step(cfg, steps, warmup, action_dim)
+                a, d = cfg.algo, cfg.data
+                print(f"device={result['device']} precision={cfg.trainer.precision} batch={d.batch_size} "
+                      f"obs={cfg.task.obs.value} image={cfg.task.image_size} mlp=({a.mlp_width},{a.mlp_depth}) "
+                      f"objective={a.critic_objective.value}: full loop {result['full_ms']:.1f} ms/step "
+                      f"({d.batch_size / result['full_ms'] * 1000:.0f} transitions/s, "
+                      f"{100 * result['outside_share']:.1f}% outside the step); bare eager reference "
+                      f"{result['reference_ms']:.1f} ms/step")
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if own.get("bench.out"):
+        Path(own["bench.out"]).write_text(json.dumps(result, indent=1, default=str))
+    return 0

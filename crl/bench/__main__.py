@@ -1,0 +1,5 @@
+import sys
+
+from crl.bench import main
+
+sys.exit(main())

@@ -1,0 +1,64 @@
+"""The fast path: settings that change how fast a step runs, never what it computes (bf16 aside).
+
+Each is a `perf.*` config value (the `perf=` group sets them together: `perf=fp32` is the authors' setting, `perf=fast`
+every piece that measured faster; docs/performance.md has the table):
+
+- `trainer.precision=bf16-mixed`: autocast (AMX on recent x86 CPUs, tensor cores on GPUs), fp32 master weights;
+  the losses, logits and TD weights are computed in fp32 (`crl.losses`).
+- `perf.share_encodings`: the critic encodes the observation once for both losses (the actor's Q term takes it
+  as a constant).
+- `perf.channels_last`: NHWC convolutions (the uint8 NHWC batches become channels-last tensors without a copy).
+- `perf.compile`: `torch.compile` of each network piece (encoders and MLP heads), in place, so checkpoints keep
+  their parameter names.
+- `perf.adam`: `default`, `foreach` (one kernel per group of tensors) or `fused` Adam.
+- `perf.threads`: torch's intra-op threads (null: torch's default, one per core).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+
+def apply_thread_settings(perf: Any) -> None:
+    if perf.threads:
+        torch.set_num_threads(int(perf.threads))
+
+
+def adam_kwargs(perf: Any, device: torch.device) -> dict[str, bool]:
+    impl = getattr(perf.adam, "value", perf.adam)
+    if impl == "fused":
+        return {"fused": True}
+    if impl == "foreach":
+        return {"foreach": True}
+    return {}
+
+
+def _pieces(module: nn.Module) -> list[nn.Module]:
+    """The networks' compute pieces: every encoder and MLP head of the actor, critic and target critic."""
+    pieces = []
+    for net in (getattr(module, name, None) for name in ("actor", "critic", "target_critic")):
+        if net is None:
+            continue
+        pieces.append(net.encoder)
+        if hasattr(net, "mean_head"):
+            pieces.append(net.mean_head)
+        for group in ("phi", "psi"):
+            pieces.extend(getattr(net, group, []))
+    return pieces
+
+
+def optimise_networks(module: nn.Module, perf: Any) -> None:
+    """Apply `perf.channels_last` and `perf.compile` to a module's networks (once; later calls do nothing)."""
+    if getattr(module, "_perf_applied", False):
+        return
+    module._perf_applied = True
+    if perf.channels_last:
+        for piece in _pieces(module):
+            if any(isinstance(m, nn.Conv2d) for m in piece.modules()):
+                piece.to(memory_format=torch.channels_last)
+    if perf.compile:
+        for piece in _pieces(module):
+            piece.compile(dynamic=False)

@@ -1,0 +1,76 @@
+"""Evaluation rollouts: several environments in lockstep, each goal judged at its own final step."""
+
+import numpy as np
+import pytest
+
+from crl.evaluate import RandomPolicy, rollout
+
+HORIZON, SIZE = 8, 4
+
+
+class LineEnv:
+    """A point on a line, starting at 0; evaluation goal k sits at position k and is drawn into the goal image.
+
+    The observation image shows the position, the goal image the goal; success means being at the goal at the
+    current step (so only the final step's success counts for an episode)."""
+
+    def __init__(self):
+        self.x, self.goal, self.t = 0, None, 0
+
+    def _obs(self):
+        return {"image": np.full((SIZE, SIZE, 3), self.x + 100, np.uint8),
+                "goal_image": np.full((SIZE, SIZE, 3), self.goal + 100, np.uint8)}
+
+    def reset(self, seed=None, options=None):
+        self.x, self.goal, self.t = 0, options["goal_index"], 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.x += int(np.sign(action[0]))
+        self.t += 1
+        info = {"success": self.x == self.goal, "distance": float(abs(self.x - self.goal))}
+        return self._obs(), 0.0, False, self.t >= HORIZON, info
+
+
+class ScriptedPolicy:
+    """Walks to even goals and stops there; walks past odd goals to the end of the line (passing them midway)."""
+
+    def __init__(self):
+        self.calls = []
+
+    def reset(self, seed=None):
+        self.seed = seed
+
+    def select_action(self, obs, goal):
+        assert obs.ndim == 4  # a batch: one row per environment
+        x, g = obs[:, 0, 0, 0].astype(int) - 100, goal[:, 0, 0, 0].astype(int) - 100
+        self.calls.append(len(obs))
+        step = np.where(g % 2 == 0, np.sign(g - x), 1)
+        return np.stack([step, np.zeros_like(step)], axis=1).astype(np.float32)
+
+
+@pytest.mark.parametrize("num_envs", [1, 3, 7])
+def test_each_goal_gets_its_own_outcome_whatever_the_number_of_lockstep_envs(num_envs):
+    goals = list(range(7))  # 7 goals over 3 envs: chunks of 3, 3 and 1
+    policy = ScriptedPolicy()
+    result = rollout(policy, [LineEnv() for _ in range(num_envs)], goals, seed=5, record={1, 4})
+    assert result.success == [k % 2 == 0 for k in goals]
+    # odd goals: the walk passed them and ended at the horizon, |HORIZON - k| away
+    assert result.final_distance == [0.0 if k % 2 == 0 else float(HORIZON - k) for k in goals]
+    assert policy.seed == 5
+    assert max(policy.calls) == min(num_envs, len(goals))
+    assert sorted(result.videos) == [1, 4]
+    video = result.videos[4]
+    assert video.shape == (HORIZON, SIZE, 2 * SIZE, 3)  # observation | goal, one frame per step
+    assert video[0, 0, 0, 0] == 100 and video[-1, 0, 0, 0] == 100 + 4 and (video[:, :, SIZE:] == 104).all()
+
+
+def test_random_policy_is_uniform_in_the_box_and_reseedable():
+    policy = RandomPolicy(np.array([-1.0, 0.0]), np.array([1.0, 2.0]), seed=3)
+    batch = policy.select_action(np.zeros((500, SIZE, SIZE, 3), np.uint8), None)
+    assert batch.shape == (500, 2) and batch[:, 0].min() >= -1 and batch[:, 1].max() <= 2
+    assert abs(batch[:, 1].mean() - 1.0) < 0.1
+    single = policy.select_action(np.zeros((SIZE, SIZE, 3), np.uint8), None)
+    assert single.shape == (2,)
+    policy.reset(seed=3)
+    np.testing.assert_array_equal(policy.select_action(np.zeros((500, SIZE, SIZE, 3), np.uint8), None), batch)
