@@ -1,5 +1,5 @@
-"""A small robot interface with safety built in, and three implementations: the simulated WidowX, a client of the
-Bridge robot's remote protocol, and a replay of recorded episodes.
+"""A small robot interface with safety built in, and two implementations here: the simulated WidowX and a replay of
+recorded episodes. The client of the Bridge robot's server is `real_eval.widowx_remote.WidowXClient`.
 
     with SimRobot(image_size=128) as robot:
         obs = robot.reset()                      # {"image": uint8 (H, W, 3), "state": (7,) full_state}
@@ -12,15 +12,12 @@ commanded position never leaves (the translation is shortened so the next target
 
 from __future__ import annotations
 
-import pickle
-import zlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from real_eval import safe_pickle
 from tasks.widowx import BRIDGE_START_STATE, BRIDGE_WORKSPACE, MAX_ROTATION, MAX_TRANSLATION
 
 
@@ -159,112 +156,3 @@ class ReplayRobot(Robot):
 
     def stop(self) -> None:
         pass  # nothing moves
-
-
-# ------------------------------------------------------------------------------------------ remote protocol
-def encode(message: dict) -> bytes:
-    """A request as the Bridge robot server expects it: a compressed pickled dict."""
-    return zlib.compress(pickle.dumps(message, protocol=4))
-
-
-def decode(data: bytes, source: str) -> dict:
-    """A reply, through the restricted unpickler: a hostile server cannot run code here."""
-    try:
-        raw = zlib.decompress(data)
-    except zlib.error as exc:
-        raise pickle.UnpicklingError(f"{source}: reply is not compressed data ({exc})") from exc
-    reply = safe_pickle.loads(raw, source)
-    if not isinstance(reply, dict):
-        raise pickle.UnpicklingError(f"{source}: expected a dict reply, got {type(reply).__name__}")
-    return reply
-
-
-class WidowXClient(Robot):
-    """Client of the Bridge robot's remote protocol (bridge_data_robot's `WidowXClient`: ZMQ request/reply).
-
-    Methods map to requests `{"type": <method>, ...}`; replies are dicts with `status` (1 = success). Every request
-    waits at most `timeout_s`; a robot that does not answer raises `SafetyStop` after a best-effort `stop`
-    request on a fresh socket. Opt-in: it connects only to the host and port it is given.
-    """
-
-    SUCCESS = 1
-
-    def __init__(self, host: str, port: int = 5556, image_size: int = 128, timeout_s: float = 5.0,
-                 safety: SafetyLimits | None = None, env_params: dict | None = None):
-        super().__init__(safety)
-        self.address = f"tcp://{host}:{port}"
-        self.image_size, self.timeout_ms = image_size, int(timeout_s * 1000)
-        self.env_params = env_params or {"workspace_boundaries": self.safety.workspace.tolist()}
-        self.socket = None
-
-    def _socket(self):
-        import zmq
-
-        sock = zmq.Context.instance().socket(zmq.REQ)
-        sock.setsockopt(zmq.RCVTIMEO, self.timeout_ms)
-        sock.setsockopt(zmq.SNDTIMEO, self.timeout_ms)
-        sock.setsockopt(zmq.LINGER, 0)
-        sock.connect(self.address)
-        return sock
-
-    def connect(self) -> None:
-        self.socket = self._socket()
-        self._request("init", env_params=self.env_params, image_size=self.image_size)
-
-    def _request(self, kind: str, **payload) -> dict:
-        import zmq
-
-        try:
-            self.socket.send(encode({"type": kind, **payload}))
-            reply = decode(self.socket.recv(), f"{self.address} ({kind})")
-        except zmq.Again as exc:
-            self.socket.close()
-            self._emergency_stop()
-            self.socket = None
-            raise SafetyStop(f"{self.address}: no reply to '{kind}' within {self.timeout_ms / 1000:g} s; "
-                             "sent a stop request and gave up") from exc
-        if reply.get("status") != self.SUCCESS:
-            raise SafetyStop(f"{self.address}: '{kind}' failed with status {reply.get('status')} "
-                             "(0 no connection, 2 execution failure, 3 not initialised)")
-        return reply
-
-    def _emergency_stop(self) -> None:
-        try:
-            sock = self._socket()
-            sock.send(encode({"type": "stop"}))
-            sock.recv()
-            sock.close()
-        except Exception:  # the robot is unreachable: nothing more can be done from here
-            pass
-
-    def _observation(self, reply: dict) -> dict[str, np.ndarray]:
-        obs = reply.get("observation", {})
-        image = np.asarray(obs.get("image"), np.float32)
-        s = self.image_size
-        if image.size < 3 * s * s:
-            raise SafetyStop(f"{self.address}: observation image of {image.size} values, expected 3x{s}x{s}")
-        # the server sends CHW float images in [0, 1] per camera: the first camera, as uint8 HWC
-        image = (image.reshape(-1, 3, s, s)[0].transpose(1, 2, 0) * 255).round().clip(0, 255).astype(np.uint8)
-        return {"image": image, "state": np.asarray(obs.get("state"), np.float64).reshape(7)}
-
-    def _reset(self):
-        self._request("reset")
-        return self._observe()
-
-    def _observe(self):
-        return self._observation(self._request("get_observation"))
-
-    def _send(self, action):
-        self._request("step_action", action=np.asarray(action, np.float64))
-
-    def stop(self) -> None:
-        if self.socket is not None:
-            try:
-                self._request("stop")
-            except SafetyStop:
-                pass
-
-    def disconnect(self) -> None:
-        if self.socket is not None:
-            self.socket.close()
-            self.socket = None

@@ -1,11 +1,13 @@
 """Run one goal-reaching episode of a trained policy on a robot.
 
     python -m real_eval.run adapter=sim|widowx|replay ckpt=<policy> goal_image=<png> [steps=120]
-                            [host=<robot host> port=5556] [data=<recorded episode folder>] [out=<dir>]
-                            [max_translation=0.05] [max_rotation=0.25]
+                            [host=<robot host> port=5556 timeout_s=5 safe_pose=x,y,z,roll,pitch,yaw]
+                            [data=<recorded episode folder>] [out=<dir>] [max_translation=0.05] [max_rotation=0.25]
 
 Safety: actions are clipped to the per-step limits and the workspace (`real_eval.robot.SafetyLimits`), the episode
-stops after `steps`, and Ctrl-C stops the robot before the program exits. `adapter=widowx` needs `host=` (opt-in);
+stops after `steps`, and Ctrl-C stops the robot before the program exits: nothing more is sent, and the arm holds its
+pose (or, with `safe_pose=`, moves there as the last command). `adapter=widowx` needs `host=` (opt-in) and speaks
+the protocol of bridge_data_robot's server (`real_eval.widowx_remote`);
 `adapter=replay` serves a recorded episode (`data=`) and compares the policy's actions with the recorded ones.
 Writes `<out>/episode.json` (actions proposed and sent, states) and `<out>/episode.gif`.
 """
@@ -22,12 +24,13 @@ import numpy as np
 from PIL import Image
 
 from crl.cli import key_values
-from real_eval.robot import ReplayRobot, Robot, SafetyLimits, SafetyStop, SimRobot, WidowXClient
+from real_eval.robot import ReplayRobot, Robot, SafetyLimits, SafetyStop, SimRobot
 
 USAGE = ("usage: python -m real_eval.run adapter=sim|widowx|replay ckpt=<policy> goal_image=<png> [steps=120] "
-         "[host=H port=5556] [data=<episode folder>] [out=<dir>] [max_translation=0.05] [max_rotation=0.25]")
+         "[host=H port=5556 timeout_s=5 safe_pose=x,y,z,roll,pitch,yaw] [data=<episode folder>] [out=<dir>] "
+         "[max_translation=0.05] [max_rotation=0.25]")
 ARGS = {"adapter", "ckpt", "goal_image", "steps", "host", "port", "data", "out", "max_translation", "max_rotation",
-        "image_size"}
+        "image_size", "timeout_s", "safe_pose"}
 
 
 def load_goal(path: str | Path, size: int) -> np.ndarray:
@@ -49,9 +52,17 @@ def make_robot(args: dict[str, str], safety: SafetyLimits, image_size: int) -> R
         safety.max_steps = min(safety.max_steps, len(robot.traj.actions))  # no further than the recording
         return robot
     if adapter == "widowx":
+        from real_eval.widowx_remote import WidowXClient
+
         if "host" not in args:
             raise ValueError("adapter=widowx needs host= (and port=, default 5556): the robot is opt-in")
-        return WidowXClient(args["host"], int(args.get("port", 5556)), image_size, safety=safety)
+        safe_pose = None
+        if "safe_pose" in args:
+            safe_pose = [float(v) for v in args["safe_pose"].split(",")]
+            if len(safe_pose) != 6:
+                raise ValueError(f"safe_pose: expected x,y,z,roll,pitch,yaw (6 numbers), got {args['safe_pose']!r}")
+        return WidowXClient(args["host"], int(args.get("port", 5556)), image_size,
+                            timeout_s=float(args.get("timeout_s", 5.0)), safety=safety, safe_pose=safe_pose)
     raise ValueError(f"adapter: expected sim, widowx or replay, got {adapter!r}")
 
 
@@ -97,8 +108,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.get("out", f"runs/robot-{args['adapter']}-{time.strftime('%Y%m%d-%H%M%S')}"))
     out.mkdir(parents=True, exist_ok=True)
-    with robot:
-        record = run_episode(robot, policy, goal, min(steps, robot.safety.max_steps))
+    try:
+        with robot:
+            record = run_episode(robot, policy, goal, min(steps, robot.safety.max_steps))
+    except SafetyStop as exc:  # connecting failed (handshake, init) or the first reset did not come back
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
     frames = record.pop("frames")
     iio.imwrite(out / "episode.gif", np.stack([np.concatenate([f, goal], 1) for f in frames]), duration=200, loop=0)
     proposed, sent = np.array(record["proposed"]), np.array(record["sent"])

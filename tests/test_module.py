@@ -329,3 +329,42 @@ def test_actions_are_standardised_by_the_stored_statistics():
     prepared = m.prepare_batch(batch)
     torch.testing.assert_close(prepared["action"], torch.tensor([[0.5, 2.0]] * B))
     torch.testing.assert_close(prepared["observation"], batch["observation"].permute(0, 3, 1, 2).float() / 255)
+
+
+# ------------------------------------------------------------------------------------------------ fast path
+@pytest.mark.parametrize("objective", ["td", "mc"])
+def test_shared_encodings_give_the_same_losses_and_gradients_as_separate_passes(objective):
+    batch = float_batch()
+    results = []
+    for share in (False, True):
+        m = tiny_module(f"algo.critic_objective={objective}", "algo.augment_prob=1.0",
+                        f"perf.share_encodings={str(share).lower()}")
+        loss_actor, loss_critic, metrics = m.compute_losses(batch, torch.Generator().manual_seed(2))
+        (loss_actor + loss_critic).backward()
+        grads = {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}
+        results.append((loss_actor.item(), loss_critic.item(), metrics, grads))
+    (a0, c0, m0, g0), (a1, c1, m1, g1) = results
+    assert a1 == pytest.approx(a0, rel=1e-6) and c1 == pytest.approx(c0, rel=1e-6)
+    assert g0.keys() == g1.keys()
+    for name in g0:
+        torch.testing.assert_close(g1[name], g0[name], rtol=1e-5, atol=1e-7, msg=name)
+    for key in m0:
+        torch.testing.assert_close(m1[key], m0[key], rtol=1e-5, atol=1e-7, msg=key)
+
+
+def test_state_observations_use_mlp_encoders_standardised_by_the_data():
+    cfg = load_config(["experiment=smoke", "task.obs=state", "algo.state_encoder=[16,8]"])
+    m = StableCRL(to_container(cfg), (4,), A, [-1.0] * A, [1.0] * A,
+                  state_stats={"mean": [1.0, 2.0, 3.0, 4.0], "std": [2.0, 2.0, 2.0, 2.0]})
+    assert not m.images and m.critic.encoder.out_dim == 8
+    torch.testing.assert_close(m.actor.encoder.mean, torch.tensor([1.0, 2.0, 3.0, 4.0] * 2))  # obs and goal stacked
+    g = torch.Generator().manual_seed(0)
+    batch = {k: torch.randn(B, 4, generator=g) for k in ("observation", "next_observation", "goal")}
+    batch["action"] = torch.rand(B, A, generator=g)
+    prepared = m.prepare_batch(batch)
+    torch.testing.assert_close(prepared["observation"], batch["observation"])  # states pass as they are
+    loss_actor, loss_critic, _ = m.compute_losses(prepared, torch.Generator().manual_seed(0))
+    assert torch.isfinite(loss_actor) and torch.isfinite(loss_critic)
+    # standardisation happens inside the encoder, with the statistics it was built with
+    x = torch.tensor([[3.0, 4.0, 5.0, 6.0]])
+    torch.testing.assert_close(m.critic.encoder(x), m.critic.encoder.net(torch.tensor([[1.0, 1.0, 1.0, 1.0]])))
