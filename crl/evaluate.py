@@ -23,15 +23,16 @@ from crl.tasks import load_task
 class RandomPolicy:
     """Uniform actions over the action space: the floor a learned policy must clear."""
 
-    def __init__(self, low: np.ndarray, high: np.ndarray, seed: int = 0):
-        self.low, self.high, self.seed = np.asarray(low), np.asarray(high), seed
+    def __init__(self, low: np.ndarray, high: np.ndarray, seed: int = 0, observation: str = "image"):
+        self.low, self.high, self.seed, self.observation = np.asarray(low), np.asarray(high), seed, observation
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(self.seed if seed is None else seed)
 
-    def select_action(self, obs_image: np.ndarray, goal_image: np.ndarray) -> np.ndarray:
-        shape = (len(obs_image), len(self.low)) if np.ndim(obs_image) == 4 else (len(self.low),)
+    def select_action(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        batched = np.ndim(obs) == (4 if self.observation == "image" else 2)
+        shape = (len(obs), len(self.low)) if batched else (len(self.low),)
         return self.rng.uniform(self.low, self.high, shape).astype(np.float32)
 
 
@@ -110,9 +111,8 @@ def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_bas
         baseline = eval_cfg.random_baseline if random_baseline is None else random_baseline
         if baseline:
             space = envs[0].action_space
-            report["random_policy"] = rollout(RandomPolicy(space.low, space.high, eval_cfg.seed), envs, goals,
-                                              eval_cfg.seed, observation=getattr(policy, "observation", None)
-                                              ).summary()
+            random = RandomPolicy(space.low, space.high, eval_cfg.seed, getattr(policy, "observation", "image"))
+            report["random_policy"] = rollout(random, envs, goals, eval_cfg.seed).summary()
     finally:
         if own_envs:
             for env in envs:

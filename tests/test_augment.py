@@ -99,3 +99,9 @@ def test_crop_shifts_content_by_the_offset_with_replicated_edges():
         rows = (torch.arange(size) + dy - pad).clamp(0, size - 1)  # replicate padding = clamped indices
         cols = (torch.arange(size) + dx - pad).clamp(0, size - 1)
         assert torch.equal(out[0], image[0, 0][rows][:, cols])
+
+
+def test_a_one_pixel_pad_still_crops():
+    image = torch.arange(36.0).reshape(1, 1, 6, 6).repeat(64, 1, 1, 1)
+    out = random_crop(image, pad=1, generator=torch.Generator().manual_seed(0))
+    assert len({tuple(o.flatten().tolist()) for o in out}) == 9  # all 3 x 3 offsets occur

@@ -249,9 +249,10 @@ def uint8_batch(seed=0):
             "next_observation": image(), "goal": image()}
 
 
-def fit(module, batch, steps):
-    trainer = L.Trainer(max_steps=steps, accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
+def fit(module, batch, steps, logger=False):
+    trainer = L.Trainer(max_steps=steps, accelerator="cpu", devices=1, logger=logger, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
+                        log_every_n_steps=1)
     loader = torch.utils.data.DataLoader(_OneBatch(batch), batch_size=None)
     trainer.fit(module, train_dataloaders=loader)
     return trainer
@@ -289,11 +290,25 @@ def test_a_training_step_steps_actor_then_critic_on_losses_computed_before_eithe
         torch.testing.assert_close(m.state_dict()[name], value, rtol=1e-5, atol=1e-6, msg=name)
 
 
+def test_training_metrics_are_logged_per_step_under_train_and_the_progress_bar_losses_are_not(tmp_path):
+    import csv
+
+    from lightning.pytorch.loggers import CSVLogger
+
+    fit(tiny_module(), uint8_batch(), steps=2, logger=CSVLogger(tmp_path, name="", version=""))
+    with open(tmp_path / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    columns = set(rows[0]) - {"step", "epoch"}
+    assert columns and all(c.startswith("train/") and not c.endswith("_epoch") for c in columns), columns
+    assert "train/critic/loss" in columns and "train/actor/loss" in columns
+    assert [int(r["step"]) for r in rows] == [0, 1]  # one row per step
+
+
 def test_adam_optimisers_take_the_configured_learning_rates():
-    m = tiny_module("algo.actor_lr=0.001", "algo.critic_lr=0.002")
+    m = tiny_module("algo.actor_lr=0.0007", "algo.critic_lr=0.002")  # neither is Adam's default of 1e-3
     actor_opt, critic_opt = m.configure_optimizers()
     assert isinstance(actor_opt, torch.optim.Adam) and isinstance(critic_opt, torch.optim.Adam)
-    assert actor_opt.param_groups[0]["lr"] == 0.001 and critic_opt.param_groups[0]["lr"] == 0.002
+    assert actor_opt.param_groups[0]["lr"] == 0.0007 and critic_opt.param_groups[0]["lr"] == 0.002
     assert {id(p) for g in actor_opt.param_groups for p in g["params"]} == {id(p) for p in m.actor.parameters()}
     assert {id(p) for g in critic_opt.param_groups for p in g["params"]} == {id(p) for p in m.critic.parameters()}
 
@@ -318,6 +333,23 @@ def test_polyak_update():
     online = m.critic.state_dict()
     for key, value in m.target_critic.state_dict().items():
         torch.testing.assert_close(value, 0.75 * old[key] + 0.25 * online[key])
+
+
+def test_the_module_is_a_manually_optimised_stable_crl_with_a_frozen_target():
+    m = tiny_module()
+    assert m.hparams.kind == "stable_crl"  # what checkpoint loading checks
+    assert m.automatic_optimization is False
+    assert not any(p.requires_grad for p in m.target_critic.parameters())
+    _, _, metrics = m.compute_losses(float_batch(), torch.Generator().manual_seed(0))
+    assert {"critic/loss", "actor/loss", "actor/bc_loss", "actor/q", "critic/importance_weight",
+            "critic/binary_accuracy", "critic/categorical_accuracy", "critic/logits_pos", "critic/logits_neg",
+            "critic/logits_pos_avg", "critic/logits_neg_avg"} <= set(metrics)
+
+
+def test_without_statistics_actions_pass_unchanged():
+    m = tiny_module()
+    batch = uint8_batch()
+    torch.testing.assert_close(m.prepare_batch(batch)["action"], batch["action"])
 
 
 def test_actions_are_standardised_by_the_stored_statistics():

@@ -124,3 +124,36 @@ def test_resnet_encoder_is_selectable_for_128px_bridge_images():
     obs = torch.rand(2, 3, 128, 128)
     assert actor(obs, obs).shape == (2, 7)
     assert critic(obs, torch.zeros(2, 7), obs).shape == (2, 2)  # (B, twin heads)
+
+
+def test_cnn_defaults_to_layernorm_and_xavier_relu_convolutions():
+    enc = ConvEncoder(3, 48)
+    assert sum(isinstance(m, nn.LayerNorm) for m in enc.modules()) == 3
+    for conv in (m for m in enc.modules() if isinstance(m, nn.Conv2d)):
+        k = conv.kernel_size[0] * conv.kernel_size[1]
+        bound = math.sqrt(2) * math.sqrt(6 / (conv.in_channels * k + conv.out_channels * k))
+        assert_symmetric_uniform(conv.weight, bound, "conv")
+        assert torch.all(conv.bias == 0)
+
+
+def test_cnn_sizes_down_to_one_pixel_and_says_when_an_image_is_too_small():
+    enc = ConvEncoder(3, 8)  # 8 -> 2 -> 1 -> 1 pixels: still valid
+    assert enc.out_dim == 64 and enc(torch.rand(1, 3, 8, 8)).shape == (1, 64)
+    with pytest.raises(ValueError, match="image_size=4 is too small for kernel 4, stride 2"):
+        ConvEncoder(3, 4)
+    with pytest.raises(ValueError):  # mismatched layer lists are an error, not silently truncated
+        ConvEncoder(3, 48, channels=(32, 64), kernels=(8, 4, 3))
+
+
+def test_resnet_stem_takes_stacked_channels_with_torchvisions_geometry():
+    from crl.networks import ResNetEncoder
+
+    conv = ResNetEncoder(6).net.conv1
+    assert conv.weight.shape == (64, 6, 7, 7) and conv.stride == (2, 2) and conv.padding == (3, 3)
+    assert conv.bias is None
+
+
+def test_networks_refuse_non_square_images():
+    cfg = load_config([])
+    with pytest.raises(ValueError, match="images must be square, got 48x32"):
+        build_networks(cfg.algo, (48, 32, 3), 2)

@@ -129,3 +129,38 @@ def test_object_npy_goes_through_the_restricted_unpickler_and_plain_npy_loads(tm
     (tmp_path / "junk.npy").write_bytes(b"definitely not npy")
     with pytest.raises(pickle.UnpicklingError, match="junk.npy: not a .npy file"):
         safe_pickle.load_object_npy(tmp_path / "junk.npy")
+
+
+def test_refusal_message_says_what_is_allowed_and_that_nothing_ran():
+    with pytest.raises(safe_pickle.UnsafePickleError) as info:
+        safe_pickle.loads(global_call_pickle("os", "system", "true"))
+    assert str(info.value) == ("<bytes>: refused to load os.system (only numpy arrays and builtin containers are "
+                               "allowed in Bridge pickles; nothing was executed)")
+    with pytest.raises(pickle.UnpicklingError, match=r"^<bytes>: not a readable pickle \((EOFError|UnpicklingError)"):
+        safe_pickle.loads(b"\x80\x04")
+
+
+def test_load_reads_a_file(tmp_path):
+    path = tmp_path / "policy_out.pkl"
+    path.write_bytes(pickle.dumps([{"actions": np.ones(7)}]))
+    np.testing.assert_array_equal(safe_pickle.load(path)[0]["actions"], np.ones(7))
+
+
+def test_object_npy_in_format_version_2_and_refusals_name_the_file(tmp_path):
+    path = tmp_path / "v2.npy"
+    with open(path, "wb") as f:
+        np.lib.format.write_array(f, np.array([{"a": 1}], dtype=object), version=(2, 0), allow_pickle=True)
+    assert safe_pickle.load_object_npy(path)[0] == {"a": 1}
+    plain = tmp_path / "v2plain.npy"
+    with open(plain, "wb") as f:
+        np.lib.format.write_array(f, np.arange(5, dtype=np.int32), version=(2, 0))
+    np.testing.assert_array_equal(safe_pickle.load_object_npy(plain), np.arange(5))
+
+    class Exploit:
+        def __reduce__(self):
+            return (print, ("ran",))
+
+    bad = tmp_path / "out.npy"
+    np.save(bad, np.array([Exploit()], dtype=object), allow_pickle=True)
+    with pytest.raises(safe_pickle.UnsafePickleError, match=f"^{bad}: refused to load builtins.print"):
+        safe_pickle.load_object_npy(bad)

@@ -81,3 +81,18 @@ def test_split_is_by_episode_disjoint_and_reproducible():
     assert np.array_equal(split_episodes(100, 0.05, seed=3)[1], val)
     assert len(split_episodes(10, 0.05, seed=0)[1]) == 1  # at least one held-out episode
     assert len(split_episodes(10, 0.0, seed=0)[1]) == 0
+
+
+def test_sampler_refuses_empty_splits_and_one_frame_episodes():
+    with pytest.raises(ValueError, match="TransitionSampler needs at least one episode"):
+        TransitionSampler(np.array([0, 5]), np.array([], dtype=np.int64), "geometric", 0.9)
+    with pytest.raises(ValueError, match="every sampled episode needs at least 2 frames"):
+        TransitionSampler(np.array([0, 5, 6]), np.array([0, 1]), "geometric", 0.9)
+
+
+@pytest.mark.parametrize("episodes, fraction, expected_val", [(2, 0.05, 1), (3, 0.05, 1), (4, 0.99, 3), (10, 0.3, 3),
+                                                              (1, 0.5, 0), (10, 0.0, 0)])
+def test_split_keeps_at_least_one_episode_on_each_side_when_it_can(episodes, fraction, expected_val):
+    train, val = split_episodes(episodes, fraction, seed=0)
+    assert len(val) == expected_val and len(train) == episodes - expected_val
+    assert sorted([*train, *val]) == list(range(episodes))
