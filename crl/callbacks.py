@@ -32,10 +32,12 @@ class GoalEvaluation(L.Callback):
         self._envs = None
 
     def _policy(self, module) -> Policy:
-        return Policy.from_module(module, sample=self.cfg.eval.sample_actions, seed=self.cfg.eval.seed)
+        return Policy.from_module(module, sample=True, seed=self.cfg.eval.seed)  # evaluate() sets the mode
 
     def _log(self, trainer: L.Trainer, report: dict) -> None:
         metrics = {"eval/success_rate": report["success_rate"]}
+        if "mean" in report and report["actions"] != "mean":
+            metrics["eval/success_rate_mean_action"] = report["mean"]["success_rate"]
         if "random_policy" in report:
             metrics["eval/random_policy_success_rate"] = report["random_policy"]["success_rate"]
         for logger in trainer.loggers:

@@ -65,6 +65,12 @@ class Observation(str, Enum):
     state = "state"  # the simulator's low-dimensional state: small MLP encoders instead of the CNN
 
 
+class EvalActions(str, Enum):
+    sample = "sample"  # actions sampled from the Gaussian policy (the authors' evaluation)
+    mean = "mean"  # the policy's mean action
+    both = "both"  # both, one after the other; sampled is the headline number
+
+
 class AdamImpl(str, Enum):
     default = "default"  # torch's choice for the device
     foreach = "foreach"  # one kernel per group of tensors
@@ -165,7 +171,8 @@ class TrainerConfig:
 class EvalConfig:
     every: int = doc(0, "evaluate in the environment every this many steps (0 = only at the end)")
     num_goals: int | None = doc(None, "evaluation goals to use (null = all of the task's)")
-    sample_actions: bool = doc(True, "sample from the policy (authors' evaluation) instead of its mean")
+    actions: EvalActions = doc(EvalActions.both, "sample (the authors' evaluation), mean, or both: sampled is "
+                               "the headline success_rate, mean is reported beside it")
     videos: int = doc(3, "rollout videos written at the end")
     batch_envs: int = doc(10, "environments stepped in lockstep, so the policy runs on batches")
     random_baseline: bool = doc(True, "also evaluate a uniform-random policy on the same goals")

@@ -95,30 +95,77 @@ def make_eval_envs(task_cfg: DictConfig, eval_cfg: DictConfig) -> list:
     return [task.make_env(task_cfg) for _ in range(min(eval_cfg.batch_envs, num_eval_goals(task_cfg, eval_cfg)))]
 
 
+def action_modes(eval_cfg: DictConfig, policy: Any) -> list[str]:
+    """"sampled" and/or "mean", as `eval.actions` asks and the policy can (a mean-only export cannot sample)."""
+    asked = {"sample": ["sampled"], "mean": ["mean"], "both": ["sampled", "mean"]}[_value(eval_cfg.actions)]
+    if not getattr(policy, "can_sample", True):
+        asked = [m for m in asked if m != "sampled"] or ["mean"]
+    return asked
+
+
+def goal_groups(envs: list, goals: list[int]) -> dict[str, list[int]]:
+    """Goals by the label the environment gives them (`env.goal_label(k)`, e.g. drawer "open"/"close"); empty when
+    the task has no labels."""
+    label = getattr(envs[0], "goal_label", None)
+    groups: dict[str, list[int]] = {}
+    for k in goals:
+        name = label(k) if label else None
+        if name is not None:
+            groups.setdefault(name, []).append(k)
+    return groups
+
+
+def _by_group(success: list[bool], goals: list[int], groups: dict[str, list[int]]) -> dict[str, dict]:
+    where = {k: i for i, k in enumerate(goals)}
+    return {name: {"success_rate": float(np.mean([success[where[k]] for k in ks])), "num_goals": len(ks)}
+            for name, ks in groups.items()}
+
+
 def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_baseline: bool | None = None,
              envs: list | None = None) -> dict[str, Any]:
     """Success of `policy` (and optionally of a random policy) on the task's evaluation goals.
 
-    `envs` from `make_eval_envs` can be reused across calls; otherwise they are made and closed here."""
+    With `eval.actions=both` the policy runs twice, sampling actions (the authors' evaluation, the headline
+    `success_rate`) and taking the mean action; each result is under "sampled"/"mean". Goals the task labels
+    (drawer: "open"/"close") also get their success rate per label. `envs` from `make_eval_envs` can be reused
+    across calls; otherwise they are made and closed here."""
     num_goals = num_eval_goals(task_cfg, eval_cfg)
     own_envs = envs is None
     envs = envs or make_eval_envs(task_cfg, eval_cfg)
     try:
         goals = list(range(num_goals))
-        result = rollout(policy, envs, goals, eval_cfg.seed, record=set(range(min(eval_cfg.videos, num_goals))))
-        report: dict[str, Any] = {"task": task_cfg.name, "horizon": task_cfg.horizon,
-                                  "sample_actions": bool(eval_cfg.sample_actions), **result.summary()}
+        groups = goal_groups(envs, goals)
+        record = set(range(min(eval_cfg.videos, num_goals)))
+        results: dict[str, EvalResult] = {}
+        for mode in action_modes(eval_cfg, policy):
+            policy.sample = mode == "sampled"
+            results[mode] = rollout(policy, envs, goals, eval_cfg.seed, record=record)
+            record = set()  # videos of the first mode only
+        primary = next(iter(results))
+        report: dict[str, Any] = {"task": task_cfg.name, "horizon": task_cfg.horizon, "actions": primary,
+                                  **results[primary].summary()}
+        for mode, result in results.items():
+            report[mode] = result.summary() | ({"by_group": _by_group(result.success, goals, groups)}
+                                               if groups else {})
         baseline = eval_cfg.random_baseline if random_baseline is None else random_baseline
         if baseline:
             space = envs[0].action_space
             random = RandomPolicy(space.low, space.high, eval_cfg.seed, getattr(policy, "observation", "image"))
-            report["random_policy"] = rollout(random, envs, goals, eval_cfg.seed).summary()
+            summary = rollout(random, envs, goals, eval_cfg.seed).summary()
+            report["random_policy"] = summary | ({"by_group": _by_group(summary["success"], goals, groups)}
+                                                 if groups else {})
+        if groups:
+            report["groups"] = groups
     finally:
         if own_envs:
             for env in envs:
                 env.close()
-    report["_videos"] = result.videos
+    report["_videos"] = results[primary].videos
     return report
+
+
+def _value(x: Any) -> Any:
+    return getattr(x, "value", x)
 
 
 def write_report(report: dict[str, Any], out_dir: Path, step: int | None = None) -> Path:
@@ -158,11 +205,12 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.get("out", "eval"))
         if (out / "eval.json").exists():
             raise ConfigError(f"out: {out / 'eval.json'} already exists; choose another out=<dir>")
-        # sampling: the command line's choice, else the policy's own (checkpoint config or export option)
-        asked = [v.lower() in ("true", "1", "yes") for k, v in dotted if k == "eval.sample_actions"]
-        policy = load_policy(args["ckpt"], device=args.get("device", "cpu"), sample=asked[-1] if asked else None)
+        policy = load_policy(args["ckpt"], device=args.get("device", "cpu"))
         cfg = apply_overrides(from_container(policy.config), dotted)
-        cfg.eval.sample_actions = policy.sample  # recorded in eval.json as what actually ran
+        asked = any(key == "eval.actions" for key, _ in dotted)
+        if asked and _value(cfg.eval.actions) != "mean" and not policy.can_sample:
+            raise ConfigError(f"eval.actions={_value(cfg.eval.actions)}: {args['ckpt']} was exported for mean "
+                              "actions only; use eval.actions=mean or re-export with sample=true")
         report = evaluate(policy, cfg.task, cfg.eval)
     except (ConfigError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)

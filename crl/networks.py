@@ -46,17 +46,20 @@ def hidden_init_(layer: nn.Linear, scheme: str | float | None) -> nn.Linear:
 
 class RlkitLayerNorm(nn.Module):
     """The LayerNorm of the authors' critic MLPs (rlkit): (x - mean) / (std + eps) + bias, with the unbiased std,
-    a learned bias and no learned gain. torch's nn.LayerNorm divides by sqrt(var + eps) and learns a gain."""
+    a learned bias and no learned gain. torch's nn.LayerNorm divides by sqrt(var + eps) and learns a gain.
+
+    Computed with torch's fused layer_norm: (x - mean) / sqrt(var_biased + eps^2) * sqrt((n - 1) / n) equals the
+    formula above up to a relative 1e-6 / std (exactly where std = 0), in one kernel instead of five."""
 
     def __init__(self, features: int, eps: float = 1e-6):
         super().__init__()
         self.eps = eps
         self.bias = nn.Parameter(torch.zeros(features))
+        self.unbias = math.sqrt((features - 1) / features) if features > 1 else 1.0
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        mean = x.mean(-1, keepdim=True)
-        std = x.std(-1, keepdim=True)
-        return (x - mean) / (std + self.eps) + self.bias
+        normalised = nn.functional.layer_norm(x, (x.shape[-1],), eps=self.eps**2)
+        return normalised * self.unbias + self.bias
 
 
 class ConvEncoder(nn.Module):
@@ -114,8 +117,20 @@ class ResNetEncoder(nn.Module):
         return self.net(images)
 
 
+class Fp32Linear(nn.Linear):
+    """A linear layer that runs in fp32 even under bf16 autocast. The critic's final phi/psi layers are cold-
+    initialised (D4: weights ~1e-12), so their outputs and the logits built from them are ~1e-12 and ~1e-24 at first,
+    and the differences between samples that the critic must learn from sit in their low bits; bf16 keeps 8 of them
+    (measured: gradient cosine 0.6-0.8 with fp32 at initialisation without this, docs/performance.md). They are
+    (width x 16): fp32 costs nothing measurable."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):
+            return super().forward(x.float())
+
+
 def mlp(in_dim: int, width: int, depth: int, out_dim: int, layernorm: bool | str, final_init: float | None,
-        hidden_init: str | float | None = None, final_bias: bool = False) -> nn.Sequential:
+        hidden_init: str | float | None = None, final_bias: bool = False, fp32_head: bool = False) -> nn.Sequential:
     """D1/D3: `depth` hidden layers of `width` units, Linear -> [LayerNorm] -> ReLU, then a linear head.
 
     `layernorm`: False (none), True or "torch" (nn.LayerNorm after every hidden layer: the authors' actor), or
@@ -133,7 +148,7 @@ def mlp(in_dim: int, width: int, depth: int, out_dim: int, layernorm: bool | str
             layers.append(RlkitLayerNorm(width))
         layers.append(nn.ReLU())
         d = width
-    layers.append(uniform_init_(nn.Linear(d, out_dim), final_init, bias=final_bias))
+    layers.append(uniform_init_((Fp32Linear if fp32_head else nn.Linear)(d, out_dim), final_init, bias=final_bias))
     return nn.Sequential(*layers)
 
 
@@ -175,7 +190,8 @@ class ContrastiveCritic(nn.Module):
                  layernorm: bool | str, final_init: float | None, num_heads: int, hidden_init: str | None = None):
         super().__init__()
         self.encoder = encoder  # shared by observation and goal, and by both twins
-        head = lambda in_dim: mlp(in_dim, width, depth, repr_dim, layernorm, final_init, hidden_init)  # noqa: E731
+        head = lambda in_dim: mlp(in_dim, width, depth, repr_dim, layernorm, final_init, hidden_init,  # noqa: E731
+                                  fp32_head=True)
         self.phi = nn.ModuleList(head(encoder.out_dim + action_dim) for _ in range(num_heads))
         self.psi = nn.ModuleList(head(encoder.out_dim) for _ in range(num_heads))
 
@@ -191,11 +207,12 @@ class ContrastiveCritic(nn.Module):
 
     @staticmethod
     def pairwise_logits(phi: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
-        return torch.einsum("ikd,jkd->ijk", phi, psi)  # (B, B, K), diagonal = positives
+        with torch.autocast(phi.device.type, enabled=False):  # fp32, like the heads that produce phi and psi
+            return torch.einsum("ikd,jkd->ijk", phi.float(), psi.float())  # (B, B, K), diagonal = positives
 
     @staticmethod
     def paired_logits(phi: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
-        return (phi * psi).sum(-1)  # (B, K): f(s_i, a_i, g_i)
+        return (phi.float() * psi.float()).sum(-1)  # (B, K): f(s_i, a_i, g_i)
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
         """Paired critic values f(s_i, a_i, g_i) for every head, (B, K)."""

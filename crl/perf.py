@@ -22,9 +22,13 @@ import torch
 from torch import nn
 
 
+_DEFAULT_THREADS = torch.get_num_threads()
+
+
 def apply_thread_settings(perf: Any) -> None:
-    if perf.threads:
-        torch.set_num_threads(int(perf.threads))
+    """torch's intra-op threads: `perf.threads`, or torch's own default (set again, since an earlier call in
+    this process may have changed it)."""
+    torch.set_num_threads(int(perf.threads) if perf.threads else _DEFAULT_THREADS)
 
 
 def adam_kwargs(perf: Any, device: torch.device) -> dict[str, bool]:

@@ -89,6 +89,11 @@ class BasePolicy(ABC):
             return rng.integers(0, 256, self.obs_shape, dtype=np.uint8)
         return rng.standard_normal(self.obs_shape).astype(np.float32)
 
+    @property
+    def can_sample(self) -> bool:
+        """Whether this runtime can sample actions (an artifact exported for mean actions cannot)."""
+        return True
+
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; re-seeds action sampling when `seed` is given."""
         if seed is not None:
@@ -171,7 +176,8 @@ class Policy(BasePolicy):
             raise CheckpointError(f"{path}: actor weights do not match its config ({first_line})") from exc
         head = PolicyHead(actor, hparams["action_low"], hparams["action_high"], state.get("action_mean"),
                           state.get("action_std"), images=len(obs_shape) == 3).to(device)
-        return cls(head, obs_shape, cfg.eval.sample_actions if sample is None else sample, seed, hparams["config"])
+        default = getattr(cfg.eval.actions, "value", cfg.eval.actions) != "mean"
+        return cls(head, obs_shape, default if sample is None else sample, seed, hparams["config"])
 
 
 class TorchScriptPolicy(BasePolicy):
@@ -182,6 +188,10 @@ class TorchScriptPolicy(BasePolicy):
         self.device = device
         self.takes_noise = meta["sample"]
         super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"])
+
+    @property
+    def can_sample(self) -> bool:
+        return self.takes_noise
 
     @torch.no_grad()
     def _run(self, obs, goal, noise):
@@ -201,6 +211,10 @@ class OnnxPolicy(BasePolicy):
         self.input_names = [i.name for i in self.session.get_inputs()]
         super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"])
 
+    @property
+    def can_sample(self) -> bool:
+        return "noise" in self.input_names
+
     def _run(self, obs, goal, noise):
         feeds = dict(zip(self.input_names, (obs, goal, noise), strict=False))
         return self.session.run(None, feeds)[0]
@@ -209,7 +223,8 @@ class OnnxPolicy(BasePolicy):
 def load_policy(path: str | Path, device: str = "cpu", sample: bool | None = None, seed: int = 0) -> BasePolicy:
     """A policy from a Lightning checkpoint (`.ckpt`) or an exported artifact (`.pt`, `.onnx` + `.json`).
 
-    `sample=None` keeps the artifact's choice (a checkpoint's `eval.sample_actions`; an export's `sample`).
+    `sample=None` keeps the artifact's choice (a checkpoint samples unless its `eval.actions` is mean; an export
+    samples when it was exported with `sample=true`).
     """
     path = Path(path).expanduser()
     if path.suffix == ".ckpt":

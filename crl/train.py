@@ -99,16 +99,29 @@ def train(cfg: DictConfig) -> Path:
     return run_dir
 
 
+def summary_line(report: dict) -> str:
+    """One line of an eval.json: sampled and mean-action success, random's, and success per goal label."""
+    def rate(entry: dict) -> str:
+        groups = entry.get("by_group", {})
+        per = ", ".join(f"{name} {g['success_rate']:.2f}" for name, g in groups.items())
+        return f"{entry['success_rate']:.2f}" + (f" ({per})" if per else "")
+
+    parts = [f"{mode} actions {rate(report[mode])}" for mode in ("sampled", "mean") if mode in report]
+    if not parts:
+        parts = [f"success rate {report['success_rate']:.2f}"]
+    line = "; ".join(parts) + f" on {report['num_goals']} goals"
+    if "random_policy" in report:
+        line += f"; random policy {rate(report['random_policy'])}"
+    return line
+
+
 def _print_summary(run_dir: Path, seconds: float) -> None:
     import json
 
     report = json.loads((run_dir / "eval.json").read_text())
-    line = f"success rate {report['success_rate']:.2f} on {report['num_goals']} goals"
-    if "random_policy" in report:
-        line += f" (random policy: {report['random_policy']['success_rate']:.2f})"
     entries = [p for p in sorted(run_dir.iterdir()) if p.name != "hparams.yaml"]
     listed = ", ".join(p.name + ("/" if p.is_dir() else "") for p in entries)
-    print(f"\n{line}; {seconds / 60:.1f} min\nresults in {run_dir}/ : {listed}")
+    print(f"\nsuccess: {summary_line(report)}; {seconds / 60:.1f} min\nresults in {run_dir}/ : {listed}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""Readers for Bridge data (../shared/reference/bridge-format.md): the raw robot layout and the numpy layout.
+"""Readers for Bridge data (docs/bridge.md): the raw robot layout and the numpy layout.
 
 Both yield `Trajectory` records: frames resized to a square image size (128 by default; the numpy layout is
 already 128x128), the 7-D `full_state` per frame, the 7-D actions between frames and the language instruction.

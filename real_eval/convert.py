@@ -71,7 +71,7 @@ def convert(src: str | Path, out: str | Path, fmt: str = "raw", image_size: int 
         raise FileNotFoundError(f"src: {src} does not exist")
     files = _source_files(src, fmt)
     if not files:
-        raise FileNotFoundError(f"src: no Bridge {fmt} data under {src} (see ../shared/reference/bridge-format.md)")
+        raise FileNotFoundError(f"src: no Bridge {fmt} data under {src} (see docs/bridge.md for the layouts read)")
     settings = {"source": str(src), "format": fmt, "image_size": image_size, "latency_shift": latency_shift,
                 "fingerprint": _fingerprint(files)}
     if out.exists() and not overwrite:

@@ -8,7 +8,7 @@ Needs the `robosuite` extra (robosuite 1.5.2 runs on mujoco 3.3.x; `tox -e robos
 from a seeded robosuite reset: the scripted oracle solves it, and the state it reaches is the goal state, rendered as
 the goal image; the episode then starts from the reset. Success is judged on object state at the final step.
 Images are rendered by a `mujoco.Renderer` on robosuite's model with the fast offscreen settings
-(../shared/reference/machine-notes.md), not by robosuite's camera pipeline (~100x slower on a CPU).
+(docs/performance.md), not by robosuite's camera pipeline (~100x slower on a CPU).
 
 Actions are robosuite's 7-D `[dx, dy, dz, drx, dry, drz, gripper]` in [-1, 1] (OSC_POSE deltas of up to 0.05 m and
 0.5 rad per step; gripper -1 open, +1 closed). The scripted policies keep the orientation fixed.

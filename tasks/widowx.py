@@ -1,7 +1,7 @@
 """A simulated WidowX 250 6-DOF arm and its Bridge-convention controller, shared by `tasks/` and `real_eval/`.
 
 The model is written from primitive geometry with the real kinematic chain and joint limits (Menagerie's
-`trossen_wx250s`, see ../shared/reference/bridge-format.md); it carries an `ee` site at the Bridge end-effector
+`trossen_wx250s`, see docs/bridge.md); it carries an `ee` site at the Bridge end-effector
 frame (`ee_gripper_link`, 0.09 m beyond `gripper_link`). `arm_mjcf()` returns MJCF fragments that a scene embeds.
 
 `BridgeController` executes Bridge actions `[dx, dy, dz, droll, dpitch, dyaw, gripper]`: the deltas are clipped to

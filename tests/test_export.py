@@ -160,5 +160,5 @@ def test_sampling_from_a_mean_only_artifact_is_refused(checkpoint, tmp_path, cap
     out = export_policy(checkpoint, "torchscript", tmp_path / "p.pt")
     with pytest.raises(CheckpointError, match="re-export with sample=true"):
         load_policy(out, sample=True)
-    assert evaluate_main([f"ckpt={out}", "eval.sample_actions=true", f"out={tmp_path / 'e'}"]) == 2
+    assert evaluate_main([f"ckpt={out}", "eval.actions=sample", f"out={tmp_path / 'e'}"]) == 2
     assert "re-export with sample=true" in capsys.readouterr().err

@@ -74,11 +74,17 @@ def test_rlkit_layernorm_by_hand():
     x = torch.tensor([[1.0, 2.0, 6.0]])
     mean, std = 3.0, math.sqrt(((1 - 3) ** 2 + (2 - 3) ** 2 + (6 - 3) ** 2) / 2)  # unbiased: divide by n - 1
     expected = [(1 - mean) / (std + 1e-6) + 0.5, (2 - mean) / (std + 1e-6), (6 - mean) / (std + 1e-6) - 0.5]
-    assert norm(x)[0].tolist() == pytest.approx(expected, rel=1e-6)
+    assert norm(x)[0].tolist() == pytest.approx(expected, rel=1e-5)
     assert [name for name, _ in norm.named_parameters()] == ["bias"]  # no gain
+    wide = torch.randn(64, 300, generator=torch.Generator().manual_seed(0)) * 3 + 1
+    exact = (wide - wide.mean(-1, keepdim=True)) / (wide.std(-1, keepdim=True) + 1e-6)
+    torch.testing.assert_close(RlkitLayerNorm(300)(wide), exact, rtol=1e-5, atol=1e-5)
+    constant = RlkitLayerNorm(4)(torch.full((1, 4), 2.0))
+    assert torch.equal(constant, torch.zeros(1, 4))  # std 0: (x - mean) = 0, no division by zero
 
 
 def test_actor_fully_connected_layers_follow_the_authors_uniform_init():
+    torch.manual_seed(0)
     cfg = load_config(["algo.mlp_width=256", "algo.mlp_depth=2"])
     actor, _ = build_networks(cfg.algo, (48, 48, 3), 2)
     linears = [m for m in actor.mean_head if isinstance(m, nn.Linear)]

@@ -153,7 +153,7 @@ def test_real_entry_point_in_a_subprocess(smoke_args, tmp_path):
     result = subprocess.run([sys.executable, "-m", "crl.train", *smoke_args, "trainer.max_steps=3", "logger=none"],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert "success rate" in result.stdout and (tmp_path / "run/eval.json").is_file()
+    assert "success: sampled actions" in result.stdout and (tmp_path / "run/eval.json").is_file()
     bad = subprocess.run([sys.executable, "-m", "crl.train", "algo=nope"], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
         "error: unknown algo 'nope'; choose one of: mc_crl, prior_crl, stable_crl"]

@@ -2,6 +2,7 @@
 
     python -m crl.bench [overrides]                      one training configuration: the full loop's ms/step
     python -m crl.bench suite=speed [bench.*=...]        the speed table of docs/performance.md
+    python -m crl.bench suite=pieces [overrides]         each piece of the fast path alone, at one configuration
     python -m crl.bench suite=precision [overrides]      fp32 against bf16 critic gradients on one batch
     python -m crl.bench latency=<file.ckpt|.pt|.onnx>    batch-1 select_action latency
 
@@ -19,7 +20,7 @@ from pathlib import Path
 
 BENCH_KEYS = {"bench.steps": int, "bench.warmup": int, "bench.action_dim": int, "bench.repeats": int,
               "bench.out": str, "bench.grid": str}
-SUITES = ("step", "speed", "precision")
+SUITES = ("step", "speed", "pieces", "precision")
 
 
 def _split(argv: list[str]) -> tuple[dict, list[str]]:
@@ -81,6 +82,10 @@ def main(argv: list[str] | None = None) -> int:
             from crl.bench.speed import run_speed_suite
 
             result = run_speed_suite(rest, steps, warmup, action_dim, own.get("bench.grid", "full"))
+        elif suite == "pieces":
+            from crl.bench.speed import run_pieces_suite
+
+            result = run_pieces_suite(rest, steps, warmup, action_dim)
         else:
             cfg = load_config(rest)
             if suite == "precision":

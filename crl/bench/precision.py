@@ -52,14 +52,15 @@ def _capture(critic: nn.Module) -> tuple[list, list]:
 
 
 def _share_common(x: torch.Tensor) -> float:
-    x = x.detach().float().flatten(1)  # (B, features)
+    x = x.detach().double().flatten(1)  # (B, features)
     mean = x.mean(0)
-    return float(len(x) * mean.pow(2).sum() / x.pow(2).sum().clamp_min(1e-30))
+    return float(len(x) * mean.pow(2).sum() / x.pow(2).sum().clamp_min(1e-300))
 
 
 def _cos(a: torch.Tensor, b: torch.Tensor) -> float:
-    a, b = a.detach().float().flatten(), b.detach().float().flatten()
-    return float(a @ b / (a.norm() * b.norm()).clamp_min(1e-30))
+    # float64: cold-init gradients (~1e-24) would underflow when squared in fp32
+    a, b = a.detach().double().flatten(), b.detach().double().flatten()
+    return float(a @ b / (a.norm() * b.norm()).clamp_min(1e-300))
 
 
 def critic_gradients(module, batch: dict, bf16: bool, seed: int = 0) -> dict:
@@ -81,15 +82,15 @@ def critic_gradients(module, batch: dict, bf16: bool, seed: int = 0) -> dict:
         if out.grad is None:
             continue
         seen[name] = seen.get(name, 0) + 1
-        activations[f"{name}#{seen[name]}"] = (out.detach().float(), out.grad.detach().float())
+        activations[f"{name}#{seen[name]}"] = (out.detach().double(), out.grad.detach().double())
     module.zero_grad(set_to_none=True)
-    return {"loss": float(loss_critic), "grads": grads, "activations": activations,
+    return {"loss": float(loss_critic.detach()), "grads": grads, "activations": activations,
             "logits_gap": float(metrics["critic/logits_pos"] - metrics["critic/logits_neg"])}
 
 
 def compare(module, batch: dict) -> dict:
     fp32, bf16 = critic_gradients(module, batch, False), critic_gradients(module, batch, True)
-    params = [{"tensor": name, "grad_norm": float(g.norm()), "cos": _cos(g, bf16["grads"][name])}
+    params = [{"tensor": name, "grad_norm": float(g.double().norm()), "cos": _cos(g, bf16["grads"][name])}
               for name, g in fp32["grads"].items()]
     acts = []
     for name, (x, g) in fp32["activations"].items():

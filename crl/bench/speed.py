@@ -62,3 +62,53 @@ def print_table(rows: list[dict]) -> None:
             print(f"| {row['networks']} | {row['batch']} | {row['image']} | {perf} | {r['full_ms']:.1f} | "
                   f"{row['batch'] / r['full_ms'] * 1000:.0f} | {r['reference_ms']:.1f} | "
                   f"{r['reference_ms'] / r['full_ms']:.2f} | {100 * r['outside_share']:.1f}% | {speedup} |")
+
+
+PIECES = [
+    ("fp32 (the authors' setting)", []),
+    ("+ bf16 autocast", ["trainer.precision=bf16-mixed"]),
+    ("+ shared encodings", ["perf.share_encodings=true"]),
+    ("+ channels_last", ["perf.channels_last=true"]),
+    ("+ torch.compile", ["perf.compile=true"]),
+    ("+ foreach Adam", ["perf.adam=foreach"]),
+    ("+ fused Adam", ["perf.adam=fused"]),
+    ("1 intra-op thread", ["perf.threads=1"]),
+    ("1 DataLoader worker", ["data.num_workers=1"]),
+    ("perf=fast", ["perf=fast"]),
+]
+
+
+def run_pieces_suite(overrides: list[str], steps: int, warmup: int, action_dim: int, rounds: int = 3) -> list[dict]:
+    """Each piece of the fast path alone on top of perf=fp32, then all of them (perf=fast), at one configuration.
+
+    Runs of the same configuration differ by about 10% on these machines, more than some pieces change, so each
+    piece is timed in `rounds` A/B rounds against perf=fp32 (baseline, then piece, in one process) and reported as
+    the median of its per-round speed-ups."""
+    from crl.bench import run_step
+    from crl.config import load_config
+
+    baseline_cfg = load_config(["perf=fp32", *overrides])
+    rows = []
+    for name, extra in PIECES[1:]:
+        base = [] if extra == ["perf=fast"] else ["perf=fp32"]
+        cfg = load_config([*base, *overrides, *extra])
+        pairs = [(run_step(baseline_cfg, steps, warmup, action_dim), run_step(cfg, steps, warmup, action_dim))
+                 for _ in range(rounds)]
+        speedups = sorted(b["full_ms"] / p["full_ms"] for b, p in pairs)
+        ref_speedups = sorted(b["reference_ms"] / p["reference_ms"] for b, p in pairs)
+        row = {"piece": name, "overrides": extra, "speedup": speedups[len(speedups) // 2],
+               "speedups": speedups, "fp32_ms": sorted(b["full_ms"] for b, _ in pairs)[rounds // 2],
+               "ms": sorted(p["full_ms"] for _, p in pairs)[rounds // 2],
+               "reference_speedup": ref_speedups[len(ref_speedups) // 2],
+               "outside_share": pairs[-1][1]["outside_share"]}
+        rows.append(row)
+        print(f"{name}: {row['ms']:.1f} ms/step against {row['fp32_ms']:.1f} for perf=fp32: "
+              f"{row['speedup']:.2f}x (rounds: {', '.join(f'{x:.2f}' for x in speedups)})", flush=True)
+    print("\n| piece | overrides | ms/step | perf=fp32 ms/step | speed-up (median of rounds) | rounds | "
+          "bare eager speed-up |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        print(f"| {r['piece']} | `{' '.join(r['overrides'])}` | {r['ms']:.1f} | {r['fp32_ms']:.1f} | "
+              f"{r['speedup']:.2f}x | {', '.join(f'{x:.2f}' for x in r['speedups'])} | "
+              f"{r['reference_speedup']:.2f}x |")
+    return rows

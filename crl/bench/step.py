@@ -71,7 +71,8 @@ def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, f
     starts, ends = np.array(timer.starts), np.array(timer.ends)
     per_step = np.diff(starts)[warmup:warmup + steps]  # start to next start: everything a step costs
     compute = (ends - starts)[warmup:warmup + steps]
-    return {"ms": 1000 * float(per_step.mean()), "ms_median": 1000 * float(np.median(per_step)),
+    # the median: robust to the odd slow step (garbage collection, a checkpoint of the OS)
+    return {"ms": 1000 * float(np.median(per_step)), "ms_mean": 1000 * float(per_step.mean()),
             "outside_share": float(1 - compute.sum() / per_step.sum()), "device": str(trainer.strategy.root_device)}
 
 
@@ -178,7 +179,7 @@ def time_reference_step(cfg, obs_shape: tuple[int, ...], action_dim: int, steps:
         _sync(device)
         if i >= warmup:
             times.append(time.perf_counter() - t)
-    return {"ms": 1000 * float(np.mean(times)), "ms_median": 1000 * float(np.median(times))}
+    return {"ms": 1000 * float(np.median(times)), "ms_mean": 1000 * float(np.mean(times))}
 
 
 def latency(path: str, repeats: int = 500, warmup: int = 20) -> dict[str, float]:

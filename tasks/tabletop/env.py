@@ -65,6 +65,14 @@ class TabletopEnv(gym.Env):
         self._t = 0
 
     # ----------------------------------------------------------------------------------------------- goals
+    def goal_label(self, k: int) -> str | None:
+        """Which way evaluation goal k moves the drawer, "open" or "close" (None for tasks that leave it alone):
+        success is reported per label, since random actions close a drawer far more often than they open one."""
+        if "drawer" not in specs.TASKS[self.task].moves:
+            return None
+        start, goal = self.eval_set[k]
+        return "open" if goal.drawer > start.drawer else "close"
+
     def goal_image_for(self, k: int) -> np.ndarray:
         """The rendered goal image of evaluation goal k (rendered once, then kept)."""
         if k not in self._goal_images:
