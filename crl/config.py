@@ -175,6 +175,8 @@ class EvalConfig:
                                "the headline success_rate, mean is reported beside it")
     videos: int = doc(3, "rollout videos written at the end")
     batch_envs: int = doc(10, "environments stepped in lockstep, so the policy runs on batches")
+    workers: int = doc(2, "processes that share the evaluation goals (1 = in the training process); outcomes do not "
+                          "depend on it")
     random_baseline: bool = doc(True, "also evaluate a uniform-random policy on the same goals")
     seed: int = doc(0, "seed of evaluation resets and action sampling")
 
@@ -374,6 +376,7 @@ def validate(cfg: DictConfig) -> None:
         (t.val_every >= 1 and t.log_every >= 1, "trainer.val_every/log_every", "positive integers"),
         (cfg.eval.every >= 0, "eval.every", "a non-negative integer"),
         (cfg.eval.batch_envs >= 1, "eval.batch_envs", "a positive integer"),
+        (cfg.eval.workers >= 1, "eval.workers", "a positive integer"),
         (cfg.task.image_size >= 8, "task.image_size", "at least 8 pixels"),
         (cfg.perf.threads is None or cfg.perf.threads >= 1, "perf.threads", "a positive integer or null"),
         (all(w >= 1 for w in a.state_encoder), "algo.state_encoder", "a list of positive layer widths"),

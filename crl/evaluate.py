@@ -7,6 +7,7 @@ Rollouts run `eval.batch_envs` environments in lockstep so the policy is called 
 
 from __future__ import annotations
 
+import inspect
 import json
 import sys
 from dataclasses import dataclass, field
@@ -30,8 +31,10 @@ class RandomPolicy:
     def reset(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(self.seed if seed is None else seed)
 
-    def select_action(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list | None = None) -> np.ndarray:
         batched = np.ndim(obs) == (4 if self.observation == "image" else 2)
+        if rngs is not None:  # one generator per row (see `rollout`)
+            return np.stack([rng.uniform(self.low, self.high) for rng in rngs]).astype(np.float32)
         shape = (len(obs), len(self.low)) if batched else (len(self.low),)
         return self.rng.uniform(self.low, self.high, shape).astype(np.float32)
 
@@ -51,13 +54,21 @@ class EvalResult:
                 "success": [bool(s) for s in self.success], "final_distance": self.final_distance}
 
 
+def goal_rng(seed: int, k: int) -> np.random.Generator:
+    """The random stream of evaluation goal k's episode (its action noise): a function of (seed, k) alone, so a
+    goal's outcome does not depend on how goals are batched over environments and worker processes."""
+    return np.random.default_rng([seed, 104729, k])
+
+
 def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record: set[int] = frozenset(),
             observation: str | None = None) -> EvalResult:
     """Run one episode per goal index, `len(envs)` at a time; success is `info["success"]` at the final step.
 
     The policy sees `obs[observation]` and `obs["goal_" + observation]` ("image" unless the policy says otherwise);
-    recorded goals keep their (observation image | goal image) frames when the environment renders images."""
+    recorded goals keep their (observation image | goal image) frames when the environment renders images. Goal
+    k's reset is seeded with seed + k and its action noise comes from `goal_rng(seed, k)`."""
     key = observation or getattr(policy, "observation", "image")
+    per_goal_noise = "rngs" in inspect.signature(policy.select_action).parameters  # else the policy's own stream
     success: list[bool] = []
     distance: list[float | None] = []
     videos: dict[int, np.ndarray] = {}
@@ -65,6 +76,7 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
     for lo in range(0, len(goal_indices), len(envs)):
         chunk = goal_indices[lo:lo + len(envs)]
         active = envs[:len(chunk)]
+        rngs = [goal_rng(seed, k) for k in chunk]
         obs = [env.reset(seed=seed + k, options={"goal_index": k})[0] for env, k in zip(active, chunk, strict=True)]
         frames = {k: [] for k in chunk if k in record}
         done = [False] * len(chunk)
@@ -73,7 +85,8 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
             for i, k in enumerate(chunk):
                 if k in frames and "image" in obs[i]:
                     frames[k].append(np.concatenate([obs[i]["image"], obs[i]["goal_image"]], axis=1))
-            actions = policy.select_action(np.stack([o[key] for o in obs]), np.stack([o[f"goal_{key}"] for o in obs]))
+            batch = (np.stack([o[key] for o in obs]), np.stack([o[f"goal_{key}"] for o in obs]))
+            actions = policy.select_action(*batch, rngs=rngs) if per_goal_noise else policy.select_action(*batch)
             for i, env in enumerate(active):
                 if done[i]:
                     continue
@@ -83,6 +96,43 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
         distance += [info.get("distance") for info in infos]
         videos |= {k: np.stack(v) for k, v in frames.items() if v}
     return EvalResult(success, distance, videos)
+
+
+def _rollout_in_worker(task_cfg: DictConfig, num_envs: int, policy: Any, goals: list[int], seed: int,
+                       record: set[int]) -> EvalResult:
+    """One worker process's share of an evaluation: its own environments, one torch thread."""
+    import torch
+
+    torch.set_num_threads(1)
+    task = load_task(task_cfg)
+    envs = [task.make_env(task_cfg) for _ in range(num_envs)]
+    try:
+        return rollout(policy, envs, goals, seed, record)
+    finally:
+        for env in envs:
+            env.close()
+
+
+def parallel_rollout(policy: Any, task_cfg: DictConfig, goals: list[int], seed: int, record: set[int],
+                     workers: int, batch_envs: int) -> EvalResult:
+    """`rollout` with the goals split over `workers` processes (spawned: no EGL or torch state is inherited).
+    Outcomes equal a single-process rollout's, goal by goal."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    shares = [goals[w::workers] for w in range(workers)]
+    shares = [share for share in shares if share]
+    per_worker = max(1, batch_envs // len(shares))
+    with ProcessPoolExecutor(len(shares), mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(_rollout_in_worker, task_cfg, min(per_worker, len(share)), policy, share, seed,
+                               record & set(share)) for share in shares]
+        parts = [f.result() for f in futures]
+    by_goal = {}
+    videos: dict[int, np.ndarray] = {}
+    for share, part in zip(shares, parts, strict=True):
+        by_goal |= {k: (s, d) for k, s, d in zip(share, part.success, part.final_distance, strict=True)}
+        videos |= part.videos
+    return EvalResult([by_goal[k][0] for k in goals], [by_goal[k][1] for k in goals], videos)
 
 
 def num_eval_goals(task_cfg: DictConfig, eval_cfg: DictConfig) -> int:
@@ -137,9 +187,10 @@ def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_bas
         groups = goal_groups(envs, goals)
         record = set(range(min(eval_cfg.videos, num_goals)))
         results: dict[str, EvalResult] = {}
+        run = _runner(task_cfg, eval_cfg, envs, goals)
         for mode in action_modes(eval_cfg, policy):
             policy.sample = mode == "sampled"
-            results[mode] = rollout(policy, envs, goals, eval_cfg.seed, record=record)
+            results[mode] = run(policy, record)
             record = set()  # videos of the first mode only
         primary = next(iter(results))
         report: dict[str, Any] = {"task": task_cfg.name, "horizon": task_cfg.horizon, "actions": primary,
@@ -151,7 +202,7 @@ def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_bas
         if baseline:
             space = envs[0].action_space
             random = RandomPolicy(space.low, space.high, eval_cfg.seed, getattr(policy, "observation", "image"))
-            summary = rollout(random, envs, goals, eval_cfg.seed).summary()
+            summary = run(random, set()).summary()
             report["random_policy"] = summary | ({"by_group": _by_group(summary["success"], goals, groups)}
                                                  if groups else {})
         if groups:
@@ -162,6 +213,18 @@ def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_bas
                 env.close()
     report["_videos"] = results[primary].videos
     return report
+
+
+def _runner(task_cfg: DictConfig, eval_cfg: DictConfig, envs: list, goals: list[int]):
+    """How to roll a policy out: over `eval.workers` processes when there are several (and the policy can travel
+    to them), else on `envs` here."""
+    def run(policy: Any, record: set[int]) -> EvalResult:
+        portable = getattr(policy, "portable", lambda: policy)()  # None: it cannot leave this process
+        if eval_cfg.workers > 1 and portable is not None and len(goals) > 1:
+            return parallel_rollout(portable, task_cfg, goals, eval_cfg.seed, record, eval_cfg.workers,
+                                    eval_cfg.batch_envs)
+        return rollout(policy, envs, goals, eval_cfg.seed, record=record)
+    return run
 
 
 def _value(x: Any) -> Any:

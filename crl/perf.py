@@ -21,7 +21,6 @@ from typing import Any
 import torch
 from torch import nn
 
-
 _DEFAULT_THREADS = torch.get_num_threads()
 
 

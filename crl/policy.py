@@ -100,7 +100,10 @@ class BasePolicy(ABC):
             self.seed = seed
         self.rng = np.random.default_rng(self.seed)
 
-    def select_action(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list | None = None) -> np.ndarray:
+        """Actions for one observation/goal pair or a batch. `rngs`, one numpy generator per row, draws each row's
+        action noise from its own stream (evaluation uses this so outcomes do not depend on batching); without
+        it the noise comes from the policy's own generator (`reset(seed)`)."""
         obs, goal = np.asarray(obs), np.asarray(goal)
         single = obs.ndim == len(self.obs_shape)
         if single:
@@ -114,8 +117,12 @@ class BasePolicy(ABC):
         if not self.images:
             obs, goal = obs.astype(np.float32), goal.astype(np.float32)
         n = obs.shape[0]
-        noise = (self.rng.standard_normal((n, self.action_dim)) if self.sample
-                 else np.zeros((n, self.action_dim))).astype(np.float32)
+        if not self.sample:
+            noise = np.zeros((n, self.action_dim), np.float32)
+        elif rngs is not None:
+            noise = np.stack([rng.standard_normal(self.action_dim) for rng in rngs]).astype(np.float32)
+        else:
+            noise = self.rng.standard_normal((n, self.action_dim)).astype(np.float32)
         action = self._run(np.ascontiguousarray(obs), np.ascontiguousarray(goal), noise)
         return action[0] if single else action
 
@@ -135,6 +142,13 @@ class Policy(BasePolicy):
     @property
     def device(self) -> torch.device:
         return self.head.action_low.device
+
+    def portable(self) -> Policy:
+        """A copy on the CPU that pickles into another process (parallel evaluation)."""
+        import copy
+
+        head = copy.deepcopy(self.head).cpu().eval()
+        return Policy(head, self.obs_shape, self.sample, self.seed, self.config)
 
     @torch.no_grad()
     def _run(self, obs, goal, noise):
@@ -193,6 +207,9 @@ class TorchScriptPolicy(BasePolicy):
     def can_sample(self) -> bool:
         return self.takes_noise
 
+    def portable(self) -> None:
+        return None  # a TorchScript program stays in the process that loaded it
+
     @torch.no_grad()
     def _run(self, obs, goal, noise):
         args = [torch.tensor(x, device=self.device) for x in (obs, goal)]
@@ -214,6 +231,9 @@ class OnnxPolicy(BasePolicy):
     @property
     def can_sample(self) -> bool:
         return "noise" in self.input_names
+
+    def portable(self) -> None:
+        return None  # an onnxruntime session stays in the process that made it
 
     def _run(self, obs, goal, noise):
         feeds = dict(zip(self.input_names, (obs, goal, noise), strict=False))

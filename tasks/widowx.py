@@ -13,6 +13,7 @@ world axes at the end-effector position, the position is clipped to the workspac
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -166,6 +167,13 @@ class BridgeController:
         self.grip_act = model.actuator("gripper").id
         self.finger_qpos = np.array([model.joint(f).qposadr[0] for f in ("left_finger", "right_finger")])
         self.scratch = mujoco.MjData(model)
+        self._ik_jac = np.zeros((6, model.nv))  # rows 0-2 position, 3-5 rotation Jacobian of the `ee` site
+        self._ik_err, self._ik_step = np.zeros(6), np.zeros(6)
+        self._ik_normal = np.zeros((6, 6))
+        self._ik_diag = np.diag_indices(6)
+        # the arm's dofs as a slice when they are contiguous (they are, in every scene here): a view, not a copy
+        contiguous = np.array_equal(self.dof_idx, np.arange(self.dof_idx[0], self.dof_idx[0] + len(self.dof_idx)))
+        self._ik_cols = slice(int(self.dof_idx[0]), int(self.dof_idx[-1]) + 1) if contiguous else self.dof_idx
         mujoco.mj_kinematics(model, self.scratch)  # the base is fixed: its frame is known before any mj_forward
         self.base_pos = self.scratch.xpos[self.base].copy()
         self.base_rot = self.scratch.xmat[self.base].reshape(3, 3).copy()
@@ -251,28 +259,38 @@ class BridgeController:
     def solve_ik(self, target: Pose, seed: np.ndarray) -> tuple[np.ndarray, float]:
         """Damped least squares on the `ee` site's Jacobians, from joint angles `seed`, within joint limits.
 
-        Returns the joints and the remaining position error (metres).
+        Returns the joints and the remaining position error (metres). It runs 8 times per action, up to 50
+        iterations each, so its buffers are preallocated and the 6 x 6 damped system is solved by MuJoCo's
+        Cholesky routines (numpy's general solver costs more in call overhead than in arithmetic here).
         """
         d, m = self.scratch, self.model
         d.qpos[:] = self.data.qpos
-        q = np.clip(np.asarray(seed, float), self.limits[:, 0], self.limits[:, 1])
-        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        lo, hi = self.limits[:, 0].copy(), self.limits[:, 1].copy()
+        q = np.minimum(np.maximum(np.asarray(seed, float), lo), hi)
+        jac, err, normal, step = self._ik_jac, self._ik_err, self._ik_normal, self._ik_step
         target_pos = self.base_pos + self.base_rot @ target.pos
         target_rot = self.base_rot @ target.rot
+        quat = np.empty(4)
         err_pos = np.inf
         for _ in range(self.ik_iterations):
             d.qpos[self.qpos_idx] = q
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
-            err = np.concatenate([target_pos - d.site_xpos[self.site],
-                                  rotation_error(target_rot, d.site_xmat[self.site].reshape(3, 3))])
-            err_pos = float(np.linalg.norm(err[:3]))
-            if err_pos < 1e-5 and np.linalg.norm(err[3:]) < 1e-4:
+            np.subtract(target_pos, d.site_xpos[self.site], out=err[:3])
+            mujoco.mju_mat2Quat(quat, (target_rot @ d.site_xmat[self.site].reshape(3, 3).T).ravel())
+            mujoco.mju_quat2Vel(err[3:], quat, 1.0)
+            err_pos = math.sqrt(err[0] * err[0] + err[1] * err[1] + err[2] * err[2])
+            if err_pos < 1e-5 and math.sqrt(err[3] * err[3] + err[4] * err[4] + err[5] * err[5]) < 1e-4:
                 break
-            mujoco.mj_jacSite(m, d, jacp, jacr, self.site)
-            jac = np.vstack([jacp, jacr])[:, self.dof_idx]
-            dq = jac.T @ np.linalg.solve(jac @ jac.T + self.ik_damping * np.eye(6), err)
-            q = np.clip(q + dq, self.limits[:, 0], self.limits[:, 1])
+            mujoco.mj_jacSite(m, d, jac[:3], jac[3:], self.site)
+            j = jac[:, self._ik_cols]
+            np.matmul(j, j.T, out=normal)
+            normal[self._ik_diag] += self.ik_damping
+            mujoco.mju_cholFactor(normal, 0.0)
+            mujoco.mju_cholSolve(step, normal, err)
+            q += j.T @ step
+            np.maximum(q, lo, out=q)
+            np.minimum(q, hi, out=q)
         return q, err_pos
 
 

@@ -74,3 +74,22 @@ def test_random_policy_is_uniform_in_the_box_and_reseedable():
     assert single.shape == (2,)
     policy.reset(seed=3)
     np.testing.assert_array_equal(policy.select_action(np.zeros((500, SIZE, SIZE, 3), np.uint8), None), batch)
+
+
+def test_outcomes_do_not_depend_on_batching_or_on_the_number_of_worker_processes():
+    """Sampled actions draw from one stream per goal, so any split of goals over environments gives the same."""
+
+    class NoisyWalker(ScriptedPolicy):
+        def __init__(self):
+            super().__init__()
+            self.sample = True
+
+        def select_action(self, obs, goal, rngs=None):
+            base = super().select_action(obs, goal)
+            noise = np.stack([rng.standard_normal(2) for rng in rngs])
+            return base + 2.5 * noise  # noise large enough to change outcomes
+
+    goals = list(range(7))
+    results = [rollout(NoisyWalker(), [LineEnv() for _ in range(n)], goals, seed=3).success for n in (1, 2, 7)]
+    assert results[0] == results[1] == results[2]
+    assert 0 < sum(results[0]) < len(goals)  # the noise matters, so the equality is informative

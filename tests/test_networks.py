@@ -50,7 +50,7 @@ def test_critic_mlps_follow_the_authors_layout_by_default():
     # rlkit's LayerNorm after every hidden layer but the last, before its ReLU; no torch LayerNorm
     kinds = [type(m).__name__ for m in head]
     assert kinds == ["Linear", "RlkitLayerNorm", "ReLU", "Linear", "RlkitLayerNorm", "ReLU", "Linear", "ReLU",
-                     "Linear"]
+                     "Fp32Linear"]
     for layer in linears[:-1]:  # xavier-uniform with ReLU gain: bound sqrt(6 / (fan_in + fan_out)) * sqrt(2)
         bound = math.sqrt(2) * math.sqrt(6 / (layer.in_features + layer.out_features))
         assert_symmetric_uniform(layer.weight, bound, "critic hidden")
@@ -163,3 +163,16 @@ def test_networks_refuse_non_square_images():
     cfg = load_config([])
     with pytest.raises(ValueError, match="images must be square, got 48x32"):
         build_networks(cfg.algo, (48, 32, 3), 2)
+
+
+def test_under_bf16_autocast_the_critic_heads_and_logits_stay_fp32():
+    cfg = load_config(["algo.mlp_width=32", "algo.mlp_depth=2"])
+    actor, critic = build_networks(cfg.algo, (48, 48, 3), 2)
+    obs = torch.rand(3, 3, 48, 48)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        phi = critic.phi_from_features(critic.encode(obs), torch.zeros(3, 2))
+        psi = critic.psi_from_features(critic.encode(obs))
+        hidden = critic.phi[0][0](torch.rand(3, critic.encoder.out_dim + 2))
+        logits = critic.pairwise_logits(phi, psi)
+    assert hidden.dtype == torch.bfloat16  # the wide layers do run in bf16
+    assert phi.dtype == psi.dtype == logits.dtype == torch.float32
