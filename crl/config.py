@@ -162,7 +162,8 @@ class TrainerConfig:
     val_every: int = doc(1000, "validate every this many steps")
     log_every: int = doc(50, "log training metrics every this many steps")
     accelerator: str = doc("auto", "Lightning accelerator: auto, cpu, gpu, ...")
-    devices: Any = doc(1, "Lightning devices")
+    devices: Any = doc(1, "Lightning devices (data.batch_size is the global batch: each device draws its share)")
+    strategy: str = doc("auto", "Lightning strategy: auto, ddp (one process per device; gloo on CPUs), ...")
     precision: str = doc("32-true", "Lightning precision, e.g. 32-true or bf16-mixed")
     progress_bar: bool = doc(True, "rich progress bar")
 

@@ -75,19 +75,21 @@ def contrastive_metrics(logits: torch.Tensor, prefix: str = "critic") -> Metrics
     """
     logits = logits.detach().float()
     batch = logits.shape[0]
-    eye = torch.eye(batch, device=logits.device, dtype=torch.bool)
+    rows = torch.arange(batch, device=logits.device)
     used = logits.min(dim=-1).values  # (B, B)
     averaged = logits.mean(dim=-1)
-    correct = (used > 0) == eye
+    # sums and traces instead of boolean masks: masked indexing costs a device sync and B^2 index work per step
+    pos, pos_avg = used.diagonal(), averaged.diagonal()
+    negatives = batch * (batch - 1)
+    # correct = negatives <= 0 plus positives > 0 = (B^2 - B) - #(logit > 0) + 2 #(positive > 0)
+    correct = negatives - (used > 0).sum() + 2 * (pos > 0).sum()
     return {
-        f"{prefix}/binary_accuracy": correct.float().mean(),
-        f"{prefix}/categorical_accuracy": (used.argmax(dim=1) == torch.arange(batch, device=logits.device))
-        .float()
-        .mean(),
-        f"{prefix}/logits_pos": used[eye].mean(),
-        f"{prefix}/logits_neg": used[~eye].mean(),
-        f"{prefix}/logits_pos_avg": averaged[eye].mean(),
-        f"{prefix}/logits_neg_avg": averaged[~eye].mean(),
+        f"{prefix}/binary_accuracy": correct.float() / batch**2,
+        f"{prefix}/categorical_accuracy": (used.argmax(dim=1) == rows).float().mean(),
+        f"{prefix}/logits_pos": pos.mean(),
+        f"{prefix}/logits_neg": (used.sum() - pos.sum()) / negatives,
+        f"{prefix}/logits_pos_avg": pos_avg.mean(),
+        f"{prefix}/logits_neg_avg": (averaged.sum() - pos_avg.sum()) / negatives,
     }
 
 

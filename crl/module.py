@@ -206,7 +206,7 @@ class StableCRL(L.LightningModule):
         bc_loss = -self.actor.log_prob(self.actor(b["observation"], b["goal"]), b["action"]).mean()
         metrics = metrics | {"critic/loss": loss, "actor/bc_loss": bc_loss}
         self.log_dict({f"val/{k}": v for k, v in metrics.items()}, on_step=False, on_epoch=True,
-                      batch_size=b["action"].shape[0])
+                      batch_size=b["action"].shape[0], sync_dist=True)  # averaged over the devices' shares
 
     def configure_optimizers(self):
         from crl.perf import adam_kwargs

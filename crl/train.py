@@ -7,6 +7,7 @@ trains, evaluates and prints where the results are. `--help` lists the groups, o
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import sys
 import time
 from pathlib import Path
@@ -18,7 +19,17 @@ from crl.config import ConfigError, help_text, load_config, to_yaml
 CHECKPOINT_MONITOR = "val/critic/loss"
 
 
+RUN_DIR_ENV = "CRL_RUN_DIR"  # set by process 0 for the processes Lightning starts for the other devices
+
+
+def _is_launched_rank() -> bool:
+    """Whether this process was started by Lightning's launcher for device > 0 of a multi-device run."""
+    return int(os.environ.get("LOCAL_RANK", "0")) > 0 or int(os.environ.get("NODE_RANK", "0")) > 0
+
+
 def resolve_run_dir(cfg: DictConfig) -> Path:
+    if _is_launched_rank() and os.environ.get(RUN_DIR_ENV):
+        return Path(os.environ[RUN_DIR_ENV])
     if cfg.run_dir:
         return Path(cfg.run_dir).expanduser()
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -26,8 +37,11 @@ def resolve_run_dir(cfg: DictConfig) -> Path:
 
 
 def prepare_run_dir(cfg: DictConfig) -> Path:
-    """The run folder; an existing non-empty one is only reused to resume from a checkpoint."""
+    """The run folder; an existing non-empty one is only reused to resume from a checkpoint. Process 0 prepares
+    it; the other processes of a multi-device run join it."""
     run_dir = resolve_run_dir(cfg)
+    if _is_launched_rank():
+        return run_dir
     if run_dir.exists() and any(run_dir.iterdir()) and not cfg.ckpt_path:
         raise ConfigError(f"run_dir: {run_dir} already holds a run; choose a new run_dir or resume with ckpt_path=")
     if cfg.ckpt_path and not Path(cfg.ckpt_path).expanduser().is_file():
@@ -38,6 +52,7 @@ def prepare_run_dir(cfg: DictConfig) -> Path:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         config_file = run_dir / f"config.resume-{stamp}.yaml"
     config_file.write_text(to_yaml(cfg))
+    os.environ[RUN_DIR_ENV] = str(run_dir)
     return run_dir
 
 
@@ -82,7 +97,8 @@ def train(cfg: DictConfig) -> Path:
         callbacks.append(StepProgressBar())
     t = cfg.trainer
     trainer = L.Trainer(
-        max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, precision=t.precision,
+        max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, strategy=t.strategy,
+        precision=t.precision,
         logger=make_loggers(cfg, run_dir), callbacks=callbacks, default_root_dir=run_dir,
         val_check_interval=t.val_every, check_val_every_n_epoch=None, limit_val_batches=cfg.data.val_batches,
         log_every_n_steps=t.log_every, num_sanity_val_steps=0, enable_progress_bar=t.progress_bar,

@@ -98,3 +98,39 @@ def test_goal_discount_follows_the_algorithms_discount_unless_set():
 
     assert load_config(["algo.discount=0.8"]).data.goal_discount == 0.8
     assert load_config(["algo.discount=0.8", "data.goal_discount=0.95"]).data.goal_discount == 0.95
+
+
+def test_each_process_of_a_multi_device_run_draws_its_share_with_the_same_goal_statistics(tmp_path):
+    """The global batch splits over processes; each draws its own frames from the same distribution."""
+    path = _indexed_dataset(tmp_path / "indexed")
+    ds = open_dataset(path)
+    episodes = np.arange(ds.num_episodes)
+
+    def offsets(rank, batch, steps=20):
+        s = BatchStream(path, episodes, batch, "geometric", 0.9, 0, 0, 0, steps, rank)
+        batches = list(s)
+        t = torch.cat([_frame(b["observation"]) for b in batches])
+        return torch.cat([_frame(b["goal"]) - _frame(b["next_observation"]) for b in batches]).float(), t
+
+    single, _ = offsets(0, 2000)
+    rank0, t0 = offsets(0, 1000)
+    rank1, t1 = offsets(1, 1000)
+    assert not torch.equal(t0, t1)  # the two processes draw different frames
+    for share in (rank0, rank1):
+        assert share.mean().item() == pytest.approx(single.mean().item(), abs=0.4)
+        assert share.std().item() == pytest.approx(single.std().item(), rel=0.1)
+
+
+def test_the_data_module_gives_each_device_its_share_of_the_global_batch(tmp_path):
+    from types import SimpleNamespace
+
+    from crl.config import load_config
+
+    path = _indexed_dataset(tmp_path / "indexed")
+    cfg = load_config(["experiment=smoke", "data.batch_size=64", "data.val_fraction=0"])
+    dm = GoalDataModule.from_config(path, cfg)
+    dm.trainer = SimpleNamespace(global_rank=1, world_size=2, global_step=0)
+    assert next(iter(dm.train_dataloader()))["observation"].shape[0] == 32
+    dm.trainer = SimpleNamespace(global_rank=0, world_size=3, global_step=0)
+    with pytest.raises(ValueError, match="data.batch_size: 64 does not split evenly over 3 processes"):
+        dm.train_dataloader()

@@ -157,3 +157,20 @@ def test_real_entry_point_in_a_subprocess(smoke_args, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "crl.train", "algo=nope"], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
         "error: unknown algo 'nope'; choose one of: mc_crl, prior_crl, stable_crl"]
+
+
+def test_ddp_on_two_cpu_processes_trains_and_evaluates(smoke_args, tmp_path):
+    import subprocess
+    import sys
+
+    args = [a for a in smoke_args if not a.startswith("logger=")]
+    result = subprocess.run([sys.executable, "-m", "crl.train", *args, "trainer.accelerator=cpu", "trainer.devices=2",
+                             "trainer.strategy=ddp", "trainer.max_steps=6", "trainer.val_every=3", "logger=none",
+                             "eval.workers=1"], capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-3000:]
+    run = tmp_path / "run"
+    ckpt = torch.load(run / "checkpoints/last.ckpt", weights_only=True)
+    assert ckpt["global_step"] == 6
+    assert json.loads((run / "eval.json").read_text())["num_goals"] == 4  # rank 0 evaluated
+    rows = _rows(run / "metrics.csv")
+    assert any(r.get("val/critic/loss") for r in rows)

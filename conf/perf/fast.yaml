@@ -6,4 +6,4 @@ perf:
   share_encodings: true
   channels_last: false
   compile: false
-  adam: foreach
+  adam: fused
