@@ -81,6 +81,8 @@ def write_report(data: Path, oracle_rows: list[dict], out: Path) -> Path:
                   f"start: {stats['completions'][task]} of {stats['episodes']}; that end inside some goal's success "
                   f"region from outside it: {stats['goal_reaches'][task]}.", ""]
     n = stats["episodes"]
+    drawer_moves = [abs(g.drawer - s.drawer) for s, g in specs.evaluation_set("drawer", 50, DEFAULTS["eval_seed"])]
+    drawer_lo, drawer_hi = min(drawer_moves), max(drawer_moves)
     lines += ["## The mixed offline dataset", "",
               f"`python -m tasks.collect task=all transitions={stats['collect']['transitions']} "
               f"seed={stats['collect']['seed']} out={stats['path']}`: {stats['transitions']} transitions in {n} "
@@ -98,12 +100,18 @@ def write_report(data: Path, oracle_rows: list[dict], out: Path) -> Path:
               "last frame satisfies its goal under the success rule (`tasks/tabletop/analysis.py`). For `drawer`, "
               "one open or close primitive from a closed or open drawer *is* the whole task, so this dataset, like "
               "any with those primitives, contains solutions of it; the paper states that none of its trajectories "
-              "complete a task. Evaluation goals move each object by more than twice its success threshold, so an "
-              "object left alone cannot count as moved. The few completions of the other tasks come from two "
+              "complete a task. So `drawer` tests no stitching: one primitive of the data solves it. Evaluation goals "
+              "move the block and the cube by more than twice their 0.08 m threshold, so an object left alone cannot "
+              f"count as moved; the drawer's goals are {drawer_lo:.3f}-{drawer_hi:.3f} m from their start, 1.4-1.8 "
+              "times its 0.065 m threshold and not twice it, which is why random actions that push the drawer shut "
+              "solve a good share of the `close` goals. The few completions of the other tasks come from two "
               "sources found by inspecting them: the drawer's 0.12 m travel is less than twice the 0.065 m "
               "threshold, so a half-open drawer is within the threshold of both `open` and `closed` and a lone "
               "block push then satisfies a push-block task; and a push or a drawer motion that drags the cube along "
               "the table.", "",
+              "How this differs from the authors' simulation: theirs is a Sawyer arm in PyBullet (from the PTP "
+              "benchmark) whose grasp attaches an object when the gripper closes near it, with 0.05 m and 5 degree "
+              "steps; here a WidowX 250 in MuJoCo grasps by friction, with 0.03 m and 0.1 rad steps at 5 Hz.", "",
               "Regenerate this page:", "", "```",
               "python -m tasks.collect task=all transitions=250000 out=<mixed>",
               "python -m tasks.oracle task=all goals=50 out=oracle.json",

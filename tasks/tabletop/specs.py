@@ -31,8 +31,9 @@ from tasks.tabletop.scene import BLOCK_HALF, CUBE_HALF, DRAWER_TRAVEL, DRAWER_X,
 TASK_NAMES = ("drawer", "pick_place_table", "pick_place_drawer", "push_block_open_drawer", "push_block_close_drawer")
 BLOCK_BLOCKS_OPENING = np.array([DRAWER_X, 0.045])  # just in front of the closed drawer's handle
 BLOCK_BLOCKS_CLOSING = np.array([DRAWER_X, -0.058])  # against the open drawer's handle, hiding it
-# Evaluation goals move an object farther than twice the success threshold (2 x 0.08 m), so no object can be near
-# enough to both its start and its goal for a trajectory that leaves it alone to count as solving the task.
+# Evaluation goals move the block or cube farther than twice its success threshold (2 x 0.08 m), so no object can
+# be near enough to both its start and its goal for a trajectory that leaves it alone to count as solving the task.
+# The drawer cannot: its travel (0.12 m) is under twice its threshold (0.065 m); its goals move it 0.094-0.118 m.
 MIN_GOAL_DISPLACEMENT = 0.165
 BLOCK_PUSH_ASIDE = (MIN_GOAL_DISPLACEMENT, 0.18)  # the multi-stage goals push the block this far along -x
 BLOCK_PARKED = np.array([[0.16, -0.22], [0.22, -0.16]])  # out of the way in tasks that do not use it
