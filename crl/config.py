@@ -21,7 +21,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from omegaconf import II, DictConfig, OmegaConf
+from omegaconf import II, DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 GROUPS = ("experiment", "algo", "task", "perf")
@@ -159,6 +159,8 @@ class DataConfig:
 @dataclass
 class TrainerConfig:
     max_steps: int = doc(300_000, "gradient steps (one actor + one critic update each)")
+    max_time: str | None = doc(None, "also stop after this much training time, DD:HH:MM:SS (searches at a fixed "
+                               "wall time); null = steps only")
     val_every: int = doc(1000, "validate every this many steps")
     log_every: int = doc(50, "log training metrics every this many steps")
     accelerator: str = doc("auto", "Lightning accelerator: auto, cpu, gpu, ...")
@@ -225,6 +227,14 @@ def group_options(group: str) -> list[str]:
 
 
 def _group_file(group: str, option: str) -> Path:
+    """conf/<group>/<option>.yaml, or, when the option is a path (it names a .yaml file or holds a /), that file:
+    a user's own experiment or group file, e.g. experiment=./my.yaml."""
+    if option.endswith((".yaml", ".yml")) or "/" in option:
+        path = Path(option).expanduser()
+        if not path.is_file():
+            raise ConfigError(f"{group}: {path} is not a file (a {group} is one of {', '.join(group_options(group))} "
+                              "or a path to a YAML file)")
+        return path
     path = conf_dir() / group / f"{option}.yaml"
     if not path.is_file():
         raise ConfigError(f"unknown {group} '{option}'; choose one of: {', '.join(group_options(group))}")
@@ -323,7 +333,7 @@ def load_config(argv: list[str] | None = None) -> DictConfig:
             node = _read_yaml(path)
             cfg = _merge(cfg, node if group == "perf" else {group: node}, str(path))
     cfg = _merge(cfg, experiment, str(_group_file("experiment", experiment_name)))
-    cfg.experiment = experiment_name
+    cfg.experiment = Path(experiment_name).stem if experiment_name.endswith((".yaml", ".yml")) else experiment_name
     return apply_overrides(cfg, dotted)
 
 
@@ -402,28 +412,41 @@ def from_container(container: dict) -> DictConfig:
     return _merge(OmegaConf.structured(Config), container, "checkpoint config")
 
 
-def help_text() -> str:
+def help_text(argv: list[str] | None = None) -> str:
+    """Every key with its type, its effective value under `argv` (the groups and overrides given with --help) and
+    its meaning."""
+    cfg = load_config(list(argv or []))
+    chosen = " ".join(argv or []) or "no arguments: the default experiment"
     lines = [
-        "usage: python -m crl.train [group=option ...] [dotted.key=value ...]",
+        "usage: python -m crl.train [group=option ...] [dotted.key=value ...] [--help | --cfg]",
         "",
         "example: python -m crl.train task=reach algo=stable_crl trainer.max_steps=2000 data.batch_size=256 "
         "seed=1 run_dir=runs/r1",
+        "  --cfg   print the composed config (YAML) and exit, writing nothing",
         "",
-        "config groups (conf/<group>/<option>.yaml):",
+        "config groups (conf/<group>/<option>.yaml; experiment= also takes a path to a YAML file):",
     ]
     for group in GROUPS:
         lines.append(f"  {group}=  {' | '.join(group_options(group))}")
-    lines += ["", "keys (default: help):"]
+    lines += ["", f"keys, with their values for: {chosen}", "  key: type = value  meaning"]
+    import typing
 
-    def walk(cls: type, prefix: str) -> None:
-        inst = cls()
+    def type_name(hint: Any) -> str:
+        name = getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+        if isinstance(hint, type) and issubclass(hint, Enum):
+            return " | ".join(m.value for m in hint)
+        return name
+
+    def walk(cls: type, node: DictConfig, prefix: str) -> None:
+        hints = typing.get_type_hints(cls)
         for f in fields(cls):
-            value = getattr(inst, f.name)
-            if is_dataclass(value):
-                walk(type(value), f"{prefix}{f.name}.")
+            value = node[f.name]
+            if is_dataclass(hints[f.name]):
+                walk(hints[f.name], value, f"{prefix}{f.name}.")
                 continue
-            shown = value.value if isinstance(value, Enum) else value
-            lines.append(f"  {prefix}{f.name}={shown}  {f.metadata.get('help', '')}")
+            shown = OmegaConf.to_container(value, resolve=True) if isinstance(value, DictConfig | ListConfig) \
+                else (value.value if isinstance(value, Enum) else value)
+            lines.append(f"  {prefix}{f.name}: {type_name(hints[f.name])} = {shown}  {f.metadata.get('help', '')}")
 
-    walk(Config, "")
+    walk(Config, cfg, "")
     return "\n".join(lines)

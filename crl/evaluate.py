@@ -243,7 +243,8 @@ def write_report(report: dict[str, Any], out_dir: Path, step: int | None = None)
     video_dir.mkdir(exist_ok=True)
     for k, frames in videos.items():
         big = frames.repeat(4, axis=1).repeat(4, axis=2)
-        imageio.mimsave(video_dir / f"goal_{k:02d}.gif", list(big), duration=0.1, loop=0)
+        # imageio's pillow plugin reads `duration` in milliseconds: 200 ms a frame, the tasks' 5 Hz control rate
+        imageio.mimsave(video_dir / f"goal_{k:02d}.gif", list(big), duration=200, loop=0)
     return path
 
 

@@ -11,7 +11,9 @@ provides two functions, and `load_task` imports it at run time:
     collect(task_cfg, out, overwrite=False) -> Path
         writes the task's scripted offline dataset to `out` in the crl.data format.
 
-and optionally `OBSERVATIONS` (the observations it offers, default ("image", "state")) and
+and optionally `task_options(task_cfg) -> dict` (its options, checked: a ValueError names what is wrong),
+`OBSERVATIONS` (the observations it offers, default ("image", "state")), `COLLECTION_VERSION` (an
+integer in the cache key, raised when the collected data would change) and
 `collection_settings(task_cfg) -> dict`: everything the collected data depend on (tasks that
 return the same settings share one cached dataset); without it, the task's name, image size, collect and
 options settings are used.
@@ -49,6 +51,18 @@ def observation_kind(task_cfg: DictConfig) -> str:
     return str(getattr(task_cfg.obs, "value", task_cfg.obs))
 
 
+def check_task(task_cfg: DictConfig) -> None:
+    """Check `task.obs` and `task.options` before anything runs: a task module may declare the observations it
+    offers (`OBSERVATIONS`, default image and state) and validate its options (`task_options(task_cfg)`)."""
+    module = load_task(task_cfg)
+    if callable(getattr(module, "task_options", None)):
+        try:
+            module.task_options(task_cfg)
+        except ValueError as exc:
+            raise ConfigError(" ".join(str(exc).split())) from exc
+    check_observation(task_cfg)
+
+
 def check_observation(task_cfg: DictConfig) -> None:
     """A task module may declare the observations it offers (`OBSERVATIONS`, default image and state)."""
     offered = tuple(getattr(load_task(task_cfg), "OBSERVATIONS", ("image", "state")))
@@ -72,10 +86,15 @@ def goal_index(options: dict | None, num_goals: int) -> int | None:
 
 
 def collection_key(task_cfg: DictConfig) -> str:
-    """A short hash of every setting that changes the collected data, naming its cache folder."""
+    """A short hash of every setting that changes the collected data, naming its cache folder. It includes the
+    task module's `COLLECTION_VERSION` (raised whenever its scenes, primitives or policies change), so data
+    collected by older code is never silently reused."""
     module = load_task(task_cfg)
+    version = getattr(module, "COLLECTION_VERSION", 0)
     if callable(getattr(module, "collection_settings", None)):
         settings = {"module": task_cfg.module, **module.collection_settings(task_cfg)}
+        if version:
+            settings["version"] = version
         return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     settings: dict[str, Any] = {
         "name": task_cfg.name,
@@ -85,10 +104,21 @@ def collection_key(task_cfg: DictConfig) -> str:
         "options": OmegaConf.to_container(task_cfg.options, resolve=True),
     }
     settings["collect"].pop("workers", None)  # changes speed, not data
+    if version:
+        settings["version"] = version
     return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
 
 
 def dataset_path(cfg: DictConfig) -> Path:
+    try:
+        return _dataset_path(cfg)
+    except ValueError as exc:  # a task module's own check of its options, e.g. an unknown task.options key
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(" ".join(str(exc).split())) from exc
+
+
+def _dataset_path(cfg: DictConfig) -> Path:
     if cfg.data.path:
         return Path(cfg.data.path).expanduser()
     module = load_task(cfg.task)

@@ -36,14 +36,21 @@ def resolve_run_dir(cfg: DictConfig) -> Path:
     return Path("runs") / f"{cfg.experiment}-{cfg.task.name}-{cfg.algo.name}-{stamp}"
 
 
-def prepare_run_dir(cfg: DictConfig) -> Path:
-    """The run folder; an existing non-empty one is only reused to resume from a checkpoint. Process 0 prepares
+def holds_a_run(run_dir: Path) -> bool:
+    """Whether a folder holds a run's results (a checkpoint or an evaluation), which a new run must not mix with."""
+    return (run_dir / "eval.json").exists() or any((run_dir / "checkpoints").glob("*.ckpt"))
+
+
+def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
+    """The run folder. One that holds a run is only reused to resume from a checkpoint; one that holds no
+    checkpoint (a run stopped before its first, a folder of notes) is reused, its files kept. Process 0 prepares
     it; the other processes of a multi-device run join it."""
-    run_dir = resolve_run_dir(cfg)
+    run_dir = run_dir or resolve_run_dir(cfg)
     if _is_launched_rank():
         return run_dir
-    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.ckpt_path:
-        raise ConfigError(f"run_dir: {run_dir} already holds a run; choose a new run_dir or resume with ckpt_path=")
+    if holds_a_run(run_dir) and not cfg.ckpt_path:
+        raise ConfigError(f"run_dir: {run_dir} already holds a run (a checkpoint or eval.json); choose a new run_dir "
+                          "or resume with ckpt_path=")
     if cfg.ckpt_path and not Path(cfg.ckpt_path).expanduser().is_file():
         raise ConfigError(f"ckpt_path: {cfg.ckpt_path} is not a file")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -65,47 +72,129 @@ def _quiet_lightning() -> None:
     warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*")
 
 
-def train(cfg: DictConfig) -> Path:
-    """Run one training job described by a validated config; returns the run folder."""
+class ResumableInterrupt:
+    """On Ctrl-C or SIGTERM: save `checkpoints/interrupted.ckpt` and print the command that resumes from it."""
+
+    @staticmethod
+    def make(ckpt_dir: Path, run_dir: Path, argv: list[str]):
+        from lightning.pytorch.callbacks import OnExceptionCheckpoint
+
+        class _Callback(OnExceptionCheckpoint):
+            def on_exception(self, trainer, pl_module, exception):
+                super().on_exception(trainer, pl_module, exception)
+                if trainer.is_global_zero:
+                    kept = [a for a in argv if not a.startswith(("ckpt_path=", "run_dir="))]
+                    command = " ".join(["python -m crl.train", *kept, f"run_dir={run_dir}",
+                                        f"ckpt_path={ckpt_dir / 'interrupted.ckpt'}"])
+                    print(f"\ninterrupted at step {trainer.global_step}; checkpoint saved. Resume with:\n  {command}",
+                          file=sys.stderr, flush=True)
+
+        return _Callback(dirpath=ckpt_dir, filename="interrupted")
+
+
+def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
+    """The Lightning Trainer of a run. Built before anything is written, so that a bad accelerator, device count,
+    precision or strategy ends in one ConfigError and an untouched run folder."""
     import lightning as L
+    from lightning.fabric.utilities.exceptions import MisconfigurationException
     from lightning.pytorch.callbacks import ModelCheckpoint
 
     from crl.callbacks import GoalEvaluation, StepProgressBar
-    from crl.data.datamodule import GoalDataModule
     from crl.loggers import make_loggers
-    from crl.module import StableCRL
-    from crl.perf import apply_thread_settings
-    from crl.plots import learning_curve
-    from crl.tasks import check_observation, ensure_dataset
 
-    _quiet_lightning()
-    start = time.time()
-    check_observation(cfg.task)
-    apply_thread_settings(cfg.perf)
-    data_path = ensure_dataset(cfg)
-    datamodule = GoalDataModule.from_config(data_path, cfg)
-    run_dir = prepare_run_dir(cfg)  # after the dataset is known good: a bad dataset writes nothing
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
-    module = StableCRL.for_data(cfg, datamodule)
     ckpt_dir = run_dir / "checkpoints"
     callbacks = [
         ModelCheckpoint(dirpath=ckpt_dir, filename="best-step{step}", monitor=CHECKPOINT_MONITOR, mode="min",
                         save_top_k=1, save_last=True, auto_insert_metric_name=False),
         GoalEvaluation(cfg, run_dir),
+        ResumableInterrupt.make(ckpt_dir, run_dir, argv),
     ]
     if cfg.trainer.progress_bar:
         callbacks.append(StepProgressBar())
     t = cfg.trainer
-    trainer = L.Trainer(
-        max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, strategy=t.strategy,
-        precision=t.precision,
-        logger=make_loggers(cfg, run_dir), callbacks=callbacks, default_root_dir=run_dir,
-        val_check_interval=t.val_every, check_val_every_n_epoch=None, limit_val_batches=cfg.data.val_batches,
-        log_every_n_steps=t.log_every, num_sanity_val_steps=0, enable_progress_bar=t.progress_bar,
-        enable_model_summary=False,
-    )
+    try:
+        return L.Trainer(
+            max_steps=t.max_steps, max_time=t.max_time, accelerator=t.accelerator, devices=t.devices,
+            strategy=t.strategy, precision=t.precision, logger=make_loggers(cfg, run_dir), callbacks=callbacks,
+            default_root_dir=run_dir, val_check_interval=t.val_every, check_val_every_n_epoch=None,
+            limit_val_batches=cfg.data.val_batches, log_every_n_steps=t.log_every, num_sanity_val_steps=0,
+            enable_progress_bar=t.progress_bar, enable_model_summary=False,
+        )
+    except (MisconfigurationException, ValueError, TypeError, RuntimeError) as exc:
+        first = " ".join(str(exc).split())[:300]
+        raise ConfigError(f"trainer (accelerator={t.accelerator}, devices={t.devices}, strategy={t.strategy}, "
+                          f"precision={t.precision}): {first}") from exc
+
+
+def record_provenance(run_dir: Path, argv: list[str]) -> None:
+    """run.json beside config.yaml: the command line, the git commit (and whether the tree was dirty), the
+    versions of the packages a result depends on, and when it started."""
+    import datetime
+    import importlib.metadata
+    import json
+    import subprocess
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", *args], cwd=Path(__file__).resolve().parent, capture_output=True,
+                                 text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    versions = {}
+    for package in ("stable-crl", "torch", "lightning", "mujoco", "numpy", "omegaconf", "gymnasium"):
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = None
+    status = git("status", "--porcelain")
+    record = {"command": " ".join(["python -m crl.train", *argv]), "argv": argv,
+              "git": {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None},
+              "versions": versions, "started": datetime.datetime.now().isoformat(timespec="seconds")}
+    name = "run.json" if not (run_dir / "run.json").exists() else f"run.resume-{_dt.datetime.now():%Y%m%d-%H%M%S}.json"
+    (run_dir / name).write_text(json.dumps(record, indent=1))
+
+
+def check_batch_size(cfg: DictConfig, datamodule) -> None:
+    """A batch larger than the training transitions only repeats them, and its B x B logits can exhaust memory."""
+    from crl.data.sampling import TransitionSampler
+
+    available = len(TransitionSampler(datamodule.dataset.episode_bounds, datamodule.train_episodes, "uniform", 0.9))
+    if cfg.data.batch_size > available:
+        raise ConfigError(f"data.batch_size: {cfg.data.batch_size} is larger than the {available} training "
+                          f"transitions of {datamodule.path}; choose at most {available}")
+
+
+def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
+    """Run one training job described by a validated config; returns the run folder."""
+    import lightning as L
+
+    from crl.data.datamodule import GoalDataModule
+    from crl.module import StableCRL
+    from crl.perf import apply_thread_settings
+    from crl.plots import learning_curve
+    from crl.tasks import check_task, ensure_dataset
+
+    argv = list(argv or [])
+    _quiet_lightning()
+    start = time.time()
+    check_task(cfg.task)
+    apply_thread_settings(cfg.perf)
+    data_path = ensure_dataset(cfg)
+    datamodule = GoalDataModule.from_config(data_path, cfg)
+    check_batch_size(cfg, datamodule)
+    run_dir = resolve_run_dir(cfg)
+    trainer = build_trainer(cfg, run_dir, argv)  # a bad trainer setting fails here, before anything is written
+    run_dir = prepare_run_dir(cfg, run_dir)  # after the dataset and trainer are known good: bad input writes nothing
+    print(f"run folder: {run_dir}", flush=True)
+    if trainer.is_global_zero:
+        record_provenance(run_dir, argv)
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    module = StableCRL.for_data(cfg, datamodule)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
     # the last step need not fall on a validation step: make last.ckpt the final state
+    ckpt_dir = run_dir / "checkpoints"
     trainer.save_checkpoint(ckpt_dir / "last.ckpt", weights_only=False)
     if not trainer.is_global_zero:
         return run_dir
@@ -142,14 +231,24 @@ def _print_summary(run_dir: Path, seconds: float) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(help_text())
+    flags = [a for a in argv if a in ("-h", "--help", "--cfg")]
+    if flags:
+        rest = [a for a in argv if a not in flags]
+        try:
+            print(help_text(rest) if flags[0] in ("-h", "--help") else to_yaml(load_config(rest)), end="\n")
+        except ConfigError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
         return 0
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
+
     from crl.data.format import DatasetError
     from crl.policy import CheckpointError
 
     try:
-        train(load_config(argv))
+        train(load_config(argv), argv)
+    except SIGTERMException:
+        return 143  # the checkpoint and the resume command were written by ResumableInterrupt
     except (ConfigError, DatasetError, CheckpointError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)  # one line naming the key or file, exit 2
         return 2

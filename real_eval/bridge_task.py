@@ -107,7 +107,7 @@ class BridgeSimEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         obs = {"state": self.scene.arm.full_state().astype(np.float32), "goal_state": self.goal_state}
         if self.obs_mode == "image":
-            obs |= {"image": self.scene.render(), "goal_image": self.goal_image}
+            obs |= {"image": self.scene.render(), "goal_image": self.goal_image.copy()}  # a fresh array each step
         return obs
 
     def render(self) -> np.ndarray:

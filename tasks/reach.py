@@ -128,7 +128,7 @@ class ReachEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         obs = {"state": self._state(), "goal_state": np.array([*self._goal_xy, 0, 0], np.float32)}
         if self.obs_mode == "image":
-            obs |= {"image": self.render(), "goal_image": self._goal_image}
+            obs |= {"image": self.render(), "goal_image": self._goal_image.copy()}  # a fresh array each step
         return obs
 
     # ------------------------------------------------------------------------------------------ gymnasium

@@ -159,7 +159,7 @@ class RobosuiteGoalEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         obs = {"state": self._state(), "goal_state": self.goal_state}
         if self.obs_mode == "image":
-            obs |= {"image": self.render(), "goal_image": self.goal_image}
+            obs |= {"image": self.render(), "goal_image": self.goal_image.copy()}  # a fresh array each step
         return obs
 
     def close(self) -> None:

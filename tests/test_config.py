@@ -61,7 +61,7 @@ def test_help_lists_groups_options_and_keys(capsys):
     out = capsys.readouterr().out
     for fragment in ("experiment=  bridge | default | paper | smoke", "algo=  mc_crl | prior_crl | stable_crl",
                      "task=  bridge | drawer | pick_place_drawer",
-                     "algo.bc_coef=0.05", "data.batch_size=2048", "trainer.max_steps="):
+                     "algo.bc_coef: float = 0.05", "data.batch_size: int = 256", "trainer.max_steps: int = "):
         assert fragment in out
     assert help_text() in out
 
@@ -75,3 +75,33 @@ def test_key_value_command_lines_name_every_bad_argument():
     assert flag({"x": "True"}, "x") and not flag({}, "x")
     with pytest.raises(ValueError, match="x: expected true or false, got 'yes'"):
         flag({"x": "yes"}, "x")
+
+
+def test_an_experiment_can_be_a_users_own_file(tmp_path):
+    mine = tmp_path / "my_run.yaml"
+    mine.write_text("defaults:\n  task: reach\ndata:\n  batch_size: 64\n")
+    cfg = load_config([f"experiment={mine}", "seed=3"])
+    assert cfg.task.name == "reach" and cfg.data.batch_size == 64 and cfg.seed == 3
+    assert cfg.experiment == "my_run"
+    with pytest.raises(ConfigError, match=r"experiment: .*missing.yaml is not a file"):
+        load_config([f"experiment={tmp_path / 'missing.yaml'}"])
+
+
+def test_help_and_cfg_show_the_effective_config_and_write_nothing(tmp_path, capsys, monkeypatch):
+    from crl.train import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["--help"]) == 0
+    text = capsys.readouterr().out
+    assert "task.name: str = drawer" in text and "data.batch_size: int = 256" in text  # the default experiment
+    assert main(["experiment=paper", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "data.batch_size: int = 2048" in text and "trainer.max_steps: int = 300000" in text
+    assert main(["experiment=paper", "seed=4", "--cfg"]) == 0
+    shown = capsys.readouterr().out
+    import yaml
+
+    composed = yaml.safe_load(shown)
+    assert composed["seed"] == 4 and composed["data"]["batch_size"] == 2048 and composed["task"]["name"] == "drawer"
+    assert list(tmp_path.iterdir()) == []  # nothing written
+    assert main(["algo=nope", "--cfg"]) == 2

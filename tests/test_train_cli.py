@@ -64,13 +64,43 @@ def test_resume_continues_exactly_where_it_stopped(smoke_args, tmp_path):
     assert list((tmp_path / "split").glob("config.resume-*.yaml"))
 
 
-def test_existing_run_dir_is_refused(smoke_args, tmp_path, capsys):
+def test_a_folder_holding_a_run_is_refused_and_one_without_a_checkpoint_is_reused(smoke_args, tmp_path, capsys):
     run = tmp_path / "run"
-    run.mkdir()
-    (run / "notes.txt").write_text("keep me")
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.ckpt").write_bytes(b"a run's checkpoint")
     assert main(smoke_args) == 2
     assert "already holds a run" in capsys.readouterr().err
-    assert [p.name for p in run.iterdir()] == ["notes.txt"]
+    assert (run / "checkpoints" / "last.ckpt").read_bytes() == b"a run's checkpoint"
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep me")
+    args = [a for a in smoke_args if not a.startswith("run_dir=")] + [f"run_dir={other}", "trainer.max_steps=2"]
+    assert main(args) == 0
+    assert (other / "notes.txt").read_text() == "keep me" and (other / "eval.json").is_file()
+
+
+def test_a_run_records_its_command_commit_and_versions(smoke_args, tmp_path):
+    assert main([*smoke_args, "trainer.max_steps=2"]) == 0
+    record = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert record["argv"] == [*smoke_args, "trainer.max_steps=2"]
+    assert record["command"].startswith("python -m crl.train experiment=smoke")
+    assert set(record["versions"]) >= {"torch", "lightning", "mujoco", "numpy"}
+    assert record["versions"]["torch"] is not None
+    assert "commit" in record["git"] and "dirty" in record["git"]
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("trainer.accelerator=quantum", "trainer (accelerator=quantum"),
+    ("trainer.precision=17-bit", "precision=17-bit"),
+    ("trainer.devices=0", "devices=0"),
+    ("data.batch_size=100000", "data.batch_size: 100000 is larger than the"),
+    ("task.options.bogus=1", "task.options: unknown reach option(s) ['bogus']; valid:"),
+])
+def test_bad_trainer_settings_fail_in_one_line_before_anything_is_written(smoke_args, tmp_path, capsys, bad, message):
+    assert main([*smoke_args, bad]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "run").exists()
 
 
 @pytest.mark.parametrize("damage, message", [
@@ -174,3 +204,34 @@ def test_ddp_on_two_cpu_processes_trains_and_evaluates(smoke_args, tmp_path):
     assert json.loads((run / "eval.json").read_text())["num_goals"] == 4  # rank 0 evaluated
     rows = _rows(run / "metrics.csv")
     assert any(r.get("val/critic/loss") for r in rows)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_an_interrupted_run_saves_a_checkpoint_and_the_printed_command_resumes_it(smoke_args, tmp_path, sig):
+    import re
+    import shlex
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = [*smoke_args, "trainer.max_steps=300", "data.batch_size=8", "algo.mlp_width=16", "trainer.val_every=1000",
+            "eval.num_goals=2", "eval.workers=1", "logger=none"]
+    proc = subprocess.Popen([sys.executable, "-m", "crl.train", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    metrics = tmp_path / "run" / "metrics.csv"
+    deadline = time.time() + 300
+    while not (metrics.exists() and metrics.read_text().count("\n") > 3) and time.time() < deadline:
+        time.sleep(0.2)  # training is under way: some metrics rows are written
+    proc.send_signal(getattr(signal, sig))
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode != 0
+    ckpt = tmp_path / "run" / "checkpoints" / "interrupted.ckpt"
+    assert ckpt.is_file(), err[-2000:]
+    stopped = torch.load(ckpt, weights_only=True)["global_step"]
+    assert 0 < stopped < 300
+    command = re.search(r"Resume with:\n  (python -m crl\.train .*)", err).group(1)
+    assert f"ckpt_path={ckpt}" in command
+    resumed = subprocess.run([sys.executable, *shlex.split(command)[1:]], capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 300

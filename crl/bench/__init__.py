@@ -43,6 +43,25 @@ def _split(argv: list[str]) -> tuple[dict, list[str]]:
     return own, rest
 
 
+def machine_speed() -> dict[str, float]:
+    """This machine's dense matmul throughput right now (2048^2, fp32 and bf16, GFLOP/s): printed beside every
+    timing, since shared machines change speed over hours (measured here: bf16 2.1 TFLOP/s one day, 0.7 another)."""
+    import time
+
+    import torch
+
+    out = {}
+    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        a, b = torch.randn(2048, 2048, dtype=dtype), torch.randn(2048, 2048, dtype=dtype)
+        for _ in range(3):
+            a @ b
+        start = time.perf_counter()
+        for _ in range(10):
+            a @ b
+        out[f"matmul_{name}_gflops"] = 2 * 2048**3 * 10 / (time.perf_counter() - start) / 1e9
+    return out
+
+
 def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
     """The full loop and the bare reference for one configuration."""
     import tempfile
@@ -104,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    speed = machine_speed()
+    print(f"machine: matmul 2048^2 fp32 {speed['matmul_fp32_gflops']:.0f} GFLOP/s, bf16 "
+          f"{speed['matmul_bf16_gflops']:.0f} GFLOP/s")
     if own.get("bench.out"):
-        Path(own["bench.out"]).write_text(json.dumps(result, indent=1, default=str))
+        Path(own["bench.out"]).write_text(json.dumps({"result": result, "machine": speed}, indent=1, default=str))
     return 0

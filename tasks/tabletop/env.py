@@ -119,7 +119,7 @@ class TabletopEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         obs = {"state": self.scene.state().vector(), "goal_state": self.goal.vector()}
         if self.obs_mode == "image":
-            obs |= {"image": self.scene.render(), "goal_image": self.goal_image}
+            obs |= {"image": self.scene.render(), "goal_image": self.goal_image.copy()}  # a fresh array each step
         return obs
 
     def render(self) -> np.ndarray:
