@@ -62,7 +62,8 @@ def evaluation_set(num_goals: int, options: dict[str, Any]) -> list[tuple[SceneS
 class BridgeSimEnv(gym.Env):
     """Goal-pose reaching with Bridge actions on the simulated WidowX, in the tabletop scene."""
 
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+    render_mode = "rgb_array"  # render() returns the camera image
 
     def __init__(self, obs: str = "image", image_size: int = 128, horizon: int = 120, num_eval_goals: int = 50,
                  **options: Any):

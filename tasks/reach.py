@@ -88,7 +88,8 @@ def evaluation_goals(num_goals: int, options: dict[str, Any]) -> tuple[np.ndarra
 
 
 class ReachEnv(gym.Env):
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+    render_mode = "rgb_array"  # render() returns the camera image
 
     def __init__(self, image_size: int = 48, horizon: int = 50, num_eval_goals: int = 50, obs: str = "image",
                  **options: Any):

@@ -49,7 +49,8 @@ def check_options(options: dict[str, Any]) -> dict[str, Any]:
 
 
 class RobosuiteGoalEnv(gym.Env):
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+    render_mode = "rgb_array"  # render() returns the camera image
 
     def __init__(self, task: str = "robosuite_lift", obs: str = "image", image_size: int = 48, horizon: int = 200,
                  num_eval_goals: int = 50, **options: Any):

@@ -233,3 +233,19 @@ def test_short_training_run_on_drawer_through_the_cli(tmp_path):
     assert (run / "checkpoints/last.ckpt").is_file()
     cached = list((tmp_path / "cache").iterdir())
     assert len(cached) == 1 and cached[0].name.startswith("tabletop-mixed-")  # shared by all five tasks
+
+
+@pytest.mark.parametrize("name", ["reach", *TASK_NAMES])
+def test_every_task_passes_gymnasiums_checker_and_is_registered(name):
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(tasks.gym_id(name), obs="image", image_size=32)
+    assert env.spec.id == tasks.gym_id(name) and env.spec.max_episode_steps == tasks.HORIZONS[name]
+    assert env.unwrapped.render_mode == "rgb_array"
+    check_env(env.unwrapped, skip_render_check=False)
+    obs, _ = env.reset(seed=0)
+    obs["goal_image"][:] = 0  # mutating an observation must not change the environment's next one
+    nxt, *_ = env.step(env.action_space.sample())
+    assert nxt["goal_image"].any()
+    env.close()

@@ -44,7 +44,8 @@ def check_options(options: dict[str, Any]) -> dict[str, Any]:
 
 
 class TabletopEnv(gym.Env):
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+    render_mode = "rgb_array"  # render() returns the camera image
 
     def __init__(self, task: str = "drawer", obs: str = "image", image_size: int = 48, horizon: int = 400,
                  num_eval_goals: int = 50, **options: Any):
