@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import lightning as L
@@ -20,6 +21,10 @@ class GoalEvaluation(L.Callback):
     def __init__(self, cfg: DictConfig, run_dir: Path):
         self.cfg, self.run_dir = cfg, run_dir
         self._envs: list | None = None  # made at the first evaluation, reused until training ends
+        self._started = time.time()
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        self._started = time.time()
 
     def _evaluate(self, module, random_baseline: bool | None = None) -> dict:
         if self._envs is None:
@@ -35,7 +40,8 @@ class GoalEvaluation(L.Callback):
         return Policy.from_module(module, sample=True, seed=self.cfg.eval.seed)  # evaluate() sets the mode
 
     def _log(self, trainer: L.Trainer, report: dict) -> None:
-        metrics = {"eval/success_rate": report["success_rate"]}
+        # minutes since training began (evaluations included): success against wall time
+        metrics = {"eval/success_rate": report["success_rate"], "eval/minutes": (time.time() - self._started) / 60}
         if "mean" in report and report["actions"] != "mean":
             metrics["eval/success_rate_mean_action"] = report["mean"]["success_rate"]
         if "random_policy" in report:
