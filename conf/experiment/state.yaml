@@ -13,8 +13,8 @@ algo:
 data:
   batch_size: 256
 trainer:
-  max_steps: 20000
+  max_steps: 10000
   val_every: 1000
   log_every: 100
 eval:
-  every: 5000
+  every: 0
