@@ -46,6 +46,9 @@ class GoalEvaluation(L.Callback):
             metrics["eval/success_rate_mean_action"] = report["mean"]["success_rate"]
         if "random_policy" in report:
             metrics["eval/random_policy_success_rate"] = report["random_policy"]["success_rate"]
+        # per goal group (drawer: open / close), since a high random floor on one direction can hide the other
+        for group, result in report.get(report["actions"], {}).get("by_group", {}).items():
+            metrics[f"eval/success_rate/{group}"] = result["success_rate"]
         for logger in trainer.loggers:
             logger.log_metrics(metrics, step=trainer.global_step)
 

@@ -55,7 +55,11 @@ class StableCRL(L.LightningModule):
                  action_low: list[float], action_high: list[float], action_stats: dict | None = None,
                  state_stats: dict | None = None, kind: str = "stable_crl"):
         super().__init__()
-        self.save_hyperparameters()  # plain containers only: checkpoints load with weights_only=True
+        # Named explicitly rather than read from the caller's frame, which wrappers (mutation testing) replace; plain
+        # containers only: checkpoints load with weights_only=True.
+        self.save_hyperparameters(dict(config=config, obs_shape=obs_shape, action_dim=action_dim,
+                                       action_low=action_low, action_high=action_high, action_stats=action_stats,
+                                       state_stats=state_stats, kind=kind))
         self.automatic_optimization = False
         self.cfg = from_container(config)
         self.algo, self.perf = self.cfg.algo, self.cfg.perf

@@ -199,7 +199,8 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     if not trainer.is_global_zero:
         return run_dir
     learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png",
-                   title=f"{cfg.experiment}: {cfg.algo.name} on {cfg.task.name}, seed {cfg.seed}")
+                   title=f"{cfg.experiment}: {cfg.algo.name} on {cfg.task.name}, seed {cfg.seed}",
+                   batch_size=cfg.data.batch_size // trainer.world_size)  # the critic contrasts within a rank's batch
     _print_summary(run_dir, time.time() - start)
     return run_dir
 

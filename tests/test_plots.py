@@ -1,0 +1,40 @@
+"""The learning-curve figure shows what results note 2 says to read: categorical accuracy against its chance line,
+success on [0, 1] with the random policy as a line, and losses of different scales on their own axes."""
+
+import matplotlib.pyplot as plt
+
+from crl.plots import learning_curve, learning_curve_figure
+
+
+def panels(fig) -> dict:
+    return {ax.get_title(): ax for ax in fig.axes}
+
+
+def test_success_is_on_0_1_with_random_as_a_line_and_groups_beside_it():
+    fig = learning_curve_figure({"eval/success_rate": [(100, 0.3), (200, 0.6)],
+                                 "eval/success_rate/open": [(100, 0.1), (200, 0.5)],
+                                 "eval/random_policy_success_rate": [(200, 0.28)]})
+    ax = panels(fig)["success rate"]
+    assert ax.get_ylim() == (-0.02, 1.02)
+    labels = {line.get_label(): line for line in ax.lines}
+    assert list(labels["random policy"].get_ydata()) == [0.28, 0.28]
+    assert list(labels["eval/success_rate/open"].get_ydata()) == [0.1, 0.5]
+    plt.close(fig)
+
+
+def test_categorical_accuracy_has_its_chance_line_and_actor_and_bc_losses_have_separate_axes():
+    fig = learning_curve_figure({"val/critic/categorical_accuracy": [(10, 0.05)], "train/actor/loss": [(10, -1.0)],
+                                 "train/actor/bc_loss": [(10, 15.0)]}, batch_size=256)
+    p = panels(fig)
+    chance = [line for line in p["categorical accuracy"].lines if line.get_label().startswith("chance")]
+    assert list(chance[0].get_ydata()) == [1 / 256, 1 / 256]
+    assert [line.get_label() for line in p["actor loss"].lines] == ["train/actor/loss"]
+    assert [line.get_label() for line in p["BC negative log-likelihood"].lines] == ["train/actor/bc_loss"]
+    plt.close(fig)
+
+
+def test_the_png_is_written_from_metrics_csv(tmp_path):
+    csv = tmp_path / "metrics.csv"
+    csv.write_text("step,train/critic/loss,eval/success_rate\n9,1.38,\n19,,0.5\n")
+    out = learning_curve(csv, tmp_path / "lc.png", "t", batch_size=8)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
