@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from crl.config import load_config, to_container
-from crl.module import _TRAIN_STREAM, StableCRL
+from crl.module import _TRAIN_STREAM, _VAL_STREAM, StableCRL
 
 B, A, SIZE = 5, 2, 16  # batch, action dim, image size
 
@@ -400,3 +400,39 @@ def test_state_observations_use_mlp_encoders_standardised_by_the_data():
     # standardisation happens inside the encoder, with the statistics it was built with
     x = torch.tensor([[3.0, 4.0, 5.0, 6.0]])
     torch.testing.assert_close(m.critic.encoder(x), m.critic.encoder.net(torch.tensor([[1.0, 1.0, 1.0, 1.0]])))
+
+
+def test_validation_logs_the_critic_loss_from_the_validation_stream_and_the_bc_loss_of_the_unaugmented_mean():
+    m = tiny_module("algo.augment_prob=1.0")  # augmentation must not reach the validation metrics
+    perturb_(m.target_critic)
+    batch = uint8_batch(seed=3)
+    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
+                        enable_model_summary=False)
+    logged = trainer.validate(m, dataloaders=torch.utils.data.DataLoader([batch], batch_size=None), verbose=False)[0]
+
+    prepared = m.prepare_batch(batch)
+    next_noise = torch.randn(B, A, generator=m._generator(_VAL_STREAM, 0))  # the TD target's a' is the only draw
+    critic_loss, _ = expected_td_critic_loss(m, prepared, next_noise)
+    with torch.no_grad():
+        bc = -sum(gaussian_log_prob(policy_mean(m.actor, prepared["observation"][i], prepared["goal"][i]),
+                                    prepared["action"][i], m.algo.policy_std) for i in range(B)) / B
+    assert logged["val/critic/loss"] == pytest.approx(critic_loss, rel=1e-5)
+    assert logged["val/actor/bc_loss"] == pytest.approx(bc, rel=1e-5)
+    assert {"val/critic/binary_accuracy", "val/critic/categorical_accuracy"} <= set(logged)
+
+
+def test_a_module_for_data_takes_its_shapes_bounds_and_statistics_from_the_datamodule():
+    from types import SimpleNamespace
+
+    cfg = load_config(["experiment=smoke", "task.obs=state", "algo.state_encoder=[16]"])
+    data = SimpleNamespace(obs_shape=(4,), action_dim=A,
+                           dataset=SimpleNamespace(meta={"action_space": {"low": [-2.0, -3.0], "high": [2.0, 3.0]}}),
+                           action_stats={"mean": [0.5, -0.5], "std": [2.0, 4.0]},
+                           state_stats={"mean": [1.0, 2.0, 3.0, 4.0], "std": [1.0, 1.0, 1.0, 1.0]})
+    m = StableCRL.for_data(cfg, data)
+    assert (m.hparams.obs_shape, m.hparams.action_dim) == ((4,), A)
+    assert (m.hparams.action_low, m.hparams.action_high) == ([-2.0, -3.0], [2.0, 3.0])
+    torch.testing.assert_close(m.prepare_batch({"observation": torch.zeros(1, 4), "next_observation": torch.zeros(1, 4),
+                                                "goal": torch.zeros(1, 4), "action": torch.tensor([[2.5, 3.5]])}
+                                               )["action"], torch.tensor([[1.0, 1.0]]))
+    torch.testing.assert_close(m.critic.encoder.mean, torch.tensor([1.0, 2.0, 3.0, 4.0]))
