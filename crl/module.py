@@ -215,7 +215,7 @@ class StableCRL(L.LightningModule):
     def configure_optimizers(self):
         from crl.perf import adam_kwargs
 
-        kwargs = adam_kwargs(self.perf, self.device)
+        kwargs = adam_kwargs(self.perf)
         # order matters: training_step unpacks (actor, critic)
         return (torch.optim.Adam(self.actor.parameters(), lr=self.algo.actor_lr, **kwargs),
                 torch.optim.Adam(self.critic.parameters(), lr=self.algo.critic_lr, **kwargs))

@@ -30,7 +30,7 @@ def apply_thread_settings(perf: Any) -> None:
     torch.set_num_threads(int(perf.threads) if perf.threads else _DEFAULT_THREADS)
 
 
-def adam_kwargs(perf: Any, device: torch.device) -> dict[str, bool]:
+def adam_kwargs(perf: Any) -> dict[str, bool]:
     impl = getattr(perf.adam, "value", perf.adam)
     if impl == "fused":
         return {"fused": True}

@@ -313,6 +313,12 @@ def test_adam_optimisers_take_the_configured_learning_rates():
     assert {id(p) for g in critic_opt.param_groups for p in g["params"]} == {id(p) for p in m.critic.parameters()}
 
 
+@pytest.mark.parametrize("impl, flags", [("fused", (True, None)), ("foreach", (None, True)), ("default", (None, None))])
+def test_perf_adam_selects_the_optimiser_implementation(impl, flags):
+    for opt in tiny_module(f"perf.adam={impl}").configure_optimizers():
+        assert (opt.defaults["fused"], opt.defaults["foreach"]) == flags
+
+
 def test_step_randomness_depends_on_seed_stream_and_step_only():
     m = tiny_module()
     draw = lambda gen: torch.rand(4, generator=gen)  # noqa: E731

@@ -2,12 +2,13 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
 
 from crl.config import load_config
-from crl.networks import ConvEncoder, GaussianActor, RlkitLayerNorm, build_networks
+from crl.networks import ConvEncoder, GaussianActor, RlkitLayerNorm, StateEncoder, build_networks
 
 
 def test_cnn_output_is_64x6x6_at_48_pixels():
@@ -176,3 +177,39 @@ def test_under_bf16_autocast_the_critic_heads_and_logits_stay_fp32():
         logits = critic.pairwise_logits(phi, psi)
     assert hidden.dtype == torch.bfloat16  # the wide layers do run in bf16
     assert phi.dtype == psi.dtype == logits.dtype == torch.float32
+
+
+def test_rlkit_layernorm_on_two_features_leading_dimensions_and_near_constant_inputs():
+    # n = 2: the unbiased std is |x1 - x2| / sqrt(2) = 2 sqrt(2) and x - mean = -+2, so the outputs are -+1/sqrt(2)
+    out = RlkitLayerNorm(2)(torch.tensor([[0.0, 4.0]]))[0].tolist()
+    assert out == pytest.approx([-1 / math.sqrt(2), 1 / math.sqrt(2)], rel=1e-5)
+    x = torch.randn(3, 2, 5, generator=torch.Generator().manual_seed(1))  # (B, K, D): normalised over D only
+    torch.testing.assert_close(RlkitLayerNorm(5)(x), (x - x.mean(-1, keepdim=True)) / (x.std(-1, keepdim=True) + 1e-6))
+    # std = 1e-5, ten times eps: rlkit's (x - mean) / (std + eps) gives +-0.643; the fused form documented in the
+    # class, (x - mean) / sqrt(var_biased + eps^2) * sqrt((n - 1) / n), gives +-0.7001, within its 1e-6 / std bound
+    d = math.sqrt(2) * 1e-5
+    tiny = RlkitLayerNorm(2)(torch.tensor([[0.0, d]], dtype=torch.float64))[0].tolist()
+    fused = (d / 2) / math.sqrt((d / 2) ** 2 + 1e-12) * math.sqrt(1 / 2)
+    assert tiny == pytest.approx([-fused, fused], rel=1e-9)
+    assert fused == pytest.approx((d / 2) / (1e-5 + 1e-6), rel=0.1)
+
+
+def test_state_encoder_standardises_each_feature_by_its_own_statistics_then_applies_its_mlp():
+    mean, std = np.array([1.0, -2.0, 0.5, 3.0]), np.array([1.0, 2.0, 4.0, 8.0])  # float64, as numpy gives them
+    encoder = StateEncoder(4, [8, 6], layernorm=True, mean=mean, std=std)
+    z = torch.tensor([[1.0, -1.0, 2.0, 0.5]])
+    x = torch.as_tensor(mean + std * z.numpy(), dtype=torch.float32)
+    torch.testing.assert_close(encoder(x), encoder.net(z))
+    assert encoder.mean.dtype == encoder.std.dtype == torch.float32
+    plain = StateEncoder(4, [8], layernorm=False)  # without statistics states pass unscaled
+    torch.testing.assert_close(plain(z), plain.net(z))
+    stacked = StateEncoder(4, [8], layernorm=False, stack=2, mean=mean, std=std)  # observation || goal
+    assert stacked.net[0].in_features == 8 and stacked.std.tolist() == std.tolist() * 2
+
+
+def test_state_encoder_layers_use_the_critics_xavier_relu_init_with_zero_bias():
+    torch.manual_seed(0)
+    layer = StateEncoder(64, [256], layernorm=False).net[0]
+    bound = nn.init.calculate_gain("relu") * math.sqrt(6 / (64 + 256))
+    assert layer.weight.abs().max() <= bound and layer.weight.abs().max() > 0.95 * bound
+    assert torch.equal(layer.bias, torch.zeros(256))

@@ -84,9 +84,9 @@ def test_split_is_by_episode_disjoint_and_reproducible():
 
 
 def test_sampler_refuses_empty_splits_and_one_frame_episodes():
-    with pytest.raises(ValueError, match="TransitionSampler needs at least one episode"):
+    with pytest.raises(ValueError, match="^TransitionSampler needs at least one episode$"):
         TransitionSampler(np.array([0, 5]), np.array([], dtype=np.int64), "geometric", 0.9)
-    with pytest.raises(ValueError, match="every sampled episode needs at least 2 frames"):
+    with pytest.raises(ValueError, match="^every sampled episode needs at least 2 frames$"):
         TransitionSampler(np.array([0, 5, 6]), np.array([0, 1]), "geometric", 0.9)
 
 
@@ -96,3 +96,19 @@ def test_split_keeps_at_least_one_episode_on_each_side_when_it_can(episodes, fra
     train, val = split_episodes(episodes, fraction, seed=0)
     assert len(val) == expected_val and len(train) == episodes - expected_val
     assert sorted([*train, *val]) == list(range(episodes))
+
+
+class _FixedUniform:
+    """An rng whose uniform draws are given: the inverse CDF's edges (u = 0 and u just below 1)."""
+
+    def __init__(self, u):
+        self.u = u
+
+    def random(self, shape):
+        return np.full(shape, self.u)
+
+
+def test_truncated_geometric_maps_the_ends_of_the_unit_interval_to_0_and_the_episode_end():
+    max_offset = np.array([0, 1, 5, 40])
+    assert truncated_geometric(_FixedUniform(0.0), max_offset, 0.9).tolist() == [0, 0, 0, 0]  # log1p(0) = 0 -> k = -1
+    assert truncated_geometric(_FixedUniform(np.nextafter(1.0, 0.0)), max_offset, 0.9).tolist() == [0, 1, 5, 40]
