@@ -7,6 +7,7 @@ trains, evaluates and prints where the results are. `--help` lists the groups, o
 from __future__ import annotations
 
 import datetime as _dt
+import logging
 import os
 import sys
 import time
@@ -70,6 +71,12 @@ def _quiet_lightning() -> None:
     warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
     warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
     warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*")
+    # ResumableInterrupt is an OnExceptionCheckpoint, with which Lightning reads ckpt_path=None as "last" and then
+    # warns twice that there is none: a fresh run is exactly what ckpt_path=None asks for
+    warnings.filterwarnings("ignore", message=r"`\.fit\(ckpt_path=None\)` was called without a model")
+    warnings.filterwarnings("ignore", message=r"\.fit\(ckpt_path=\"last\"\) is set, but there is no last checkpoint")
+    # the accelerator banners and a product advert: the run prints its own device line
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
 
 
 class ResumableInterrupt:
@@ -187,7 +194,8 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     run_dir = resolve_run_dir(cfg)
     trainer = build_trainer(cfg, run_dir, argv)  # a bad trainer setting fails here, before anything is written
     run_dir = prepare_run_dir(cfg, run_dir)  # after the dataset and trainer are known good: bad input writes nothing
-    print(f"run folder: {run_dir}", flush=True)
+    device = type(trainer.accelerator).__name__.removesuffix("Accelerator").lower()
+    print(f"run folder: {run_dir}\ndevice: {device} x {trainer.num_devices}, precision {trainer.precision}", flush=True)
     if trainer.is_global_zero:
         record_provenance(run_dir, argv)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
