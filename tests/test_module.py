@@ -295,7 +295,8 @@ def test_training_metrics_are_logged_per_step_under_train_and_the_progress_bar_l
 
     from lightning.pytorch.loggers import CSVLogger
 
-    fit(tiny_module(), uint8_batch(), steps=2, logger=CSVLogger(tmp_path, name="", version=""))
+    trainer = fit(tiny_module(), uint8_batch(), steps=2, logger=CSVLogger(tmp_path, name="", version=""))
+    assert set(trainer.progress_bar_metrics) == {"loss/critic", "loss/actor"}  # what the progress bar shows
     with open(tmp_path / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     columns = set(rows[0]) - {"step", "epoch"}
