@@ -371,6 +371,31 @@ def test_actions_are_standardised_by_the_stored_statistics():
 
 
 # ------------------------------------------------------------------------------------------------ fast path
+@pytest.mark.parametrize("objective, share, critic_passes", [
+    ("td", False, 4),  # critic loss: s, s'; actor's Q term: s, g
+    ("td", True, 3),   # s once for both losses
+    ("mc", False, 4),  # critic loss: s, g; actor's Q term: s, g
+    ("mc", True, 2),   # s and g once for both
+])
+def test_each_encoder_runs_once_per_input_it_needs(objective, share, critic_passes):
+    m = tiny_module(f"algo.critic_objective={objective}", "algo.augment_prob=0.0",
+                    f"perf.share_encodings={str(share).lower()}")
+    calls = {"critic": 0, "actor": 0}
+    m.critic.encoder.register_forward_hook(lambda *_: calls.__setitem__("critic", calls["critic"] + 1))
+    m.actor.encoder.register_forward_hook(lambda *_: calls.__setitem__("actor", calls["actor"] + 1))
+    m.compute_losses(float_batch(), torch.Generator().manual_seed(0))
+    # without cropping the BC term and the sampled action share one actor pass; the TD target's a' is the other
+    assert calls == {"critic": critic_passes, "actor": 2 if objective == "td" else 1}
+
+
+def test_mc_reduction_reaches_the_loss():
+    batch, losses = float_batch(), {}
+    for reduction in ("mean", "row_sum"):
+        m = tiny_module("algo.critic_objective=mc", f"algo.mc_reduction={reduction}")
+        losses[reduction] = m.compute_losses(batch, torch.Generator().manual_seed(0))[1].item()
+    assert losses["row_sum"] == pytest.approx(B * losses["mean"], rel=1e-6)
+
+
 @pytest.mark.parametrize("objective", ["td", "mc"])
 def test_shared_encodings_give_the_same_losses_and_gradients_as_separate_passes(objective):
     batch = float_batch()
