@@ -110,3 +110,16 @@ def test_contrastive_metrics_on_a_two_by_two_case():
     assert m["critic/categorical_accuracy"].item() == pytest.approx(1.0)
     assert m["critic/logits_pos"].item() == pytest.approx(2.0)
     assert m["critic/logits_neg"].item() == pytest.approx(0.5)
+
+
+def test_contrastive_metrics_on_a_three_by_three_case():
+    # B = 3 separates B(B-1) = 6 negatives from any formula that agrees with it at B = 2
+    logits = torch.tensor([[2.0, -1.0, 0.5],
+                           [1.0, 1.5, -2.0],
+                           [-1.0, 5.0, 4.0]]).unsqueeze(-1)
+    m = contrastive_metrics(logits)
+    assert m["critic/binary_accuracy"].item() == pytest.approx(6 / 9)  # 3 positives > 0, 3 of 6 negatives <= 0
+    assert m["critic/categorical_accuracy"].item() == pytest.approx(2 / 3)  # row 2's largest is column 1
+    assert m["critic/logits_pos"].item() == pytest.approx((2.0 + 1.5 + 4.0) / 3)
+    assert m["critic/logits_neg"].item() == pytest.approx((-1.0 + 0.5 + 1.0 - 2.0 - 1.0 + 5.0) / 6)
+    assert m["critic/logits_neg_avg"].item() == pytest.approx((-1.0 + 0.5 + 1.0 - 2.0 - 1.0 + 5.0) / 6)

@@ -468,3 +468,15 @@ def test_a_module_for_data_takes_its_shapes_bounds_and_statistics_from_the_datam
                                                 "goal": torch.zeros(1, 4), "action": torch.tensor([[2.5, 3.5]])}
                                                )["action"], torch.tensor([[1.0, 1.0]]))
     torch.testing.assert_close(m.critic.encoder.mean, torch.tensor([1.0, 2.0, 3.0, 4.0]))
+
+
+def test_hparams_rebuild_the_same_module():
+    """What checkpoint loading does: StableCRL(**hparams) with the values the module was built from."""
+    m = tiny_module()
+    rebuilt = StableCRL(**m.hparams)
+    assert dict(rebuilt.hparams) == dict(m.hparams)
+    assert (m.hparams.obs_shape, m.hparams.action_dim) == ((SIZE, SIZE, 3), A)
+    assert (m.hparams.action_low, m.hparams.action_high, m.hparams.kind) == ([-1.0] * A, [1.0] * A, "stable_crl")
+    assert m.hparams.config == to_container(load_config(["experiment=smoke"])) | {"algo": m.hparams.config["algo"]}
+    assert m.hparams.action_stats is None and m.hparams.state_stats is None
+    assert rebuilt.state_dict().keys() == m.state_dict().keys()

@@ -213,3 +213,12 @@ def test_state_encoder_layers_use_the_critics_xavier_relu_init_with_zero_bias():
     bound = nn.init.calculate_gain("relu") * math.sqrt(6 / (64 + 256))
     assert layer.weight.abs().max() <= bound and layer.weight.abs().max() > 0.95 * bound
     assert torch.equal(layer.bias, torch.zeros(256))
+
+
+def test_a_sampled_action_keeps_the_means_dtype_and_device():
+    actor = GaussianActor.__new__(GaussianActor)  # sample() needs only the fixed std
+    nn.Module.__init__(actor)
+    actor.std = 0.5
+    mean = torch.zeros(4, 3, dtype=torch.bfloat16)
+    sample = GaussianActor.sample(actor, mean, torch.Generator().manual_seed(0))
+    assert sample.dtype == torch.bfloat16 and sample.device == mean.device
