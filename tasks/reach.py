@@ -22,6 +22,9 @@ from tasks.collect import collect_dataset, episode_sizes
 from tasks.rendering import offscreen_renderer
 from tasks.spaces import goal_observation_space
 
+# Raise whenever the scene, the scripted policy or rendering change what is collected (part of the cache key).
+COLLECTION_VERSION = 1
+
 DEFAULTS = {
     "max_delta": 0.02,  # metres per step and axis at |action| = 1
     "workspace": 0.12,  # the fingertip target stays in [-workspace, workspace]^2

@@ -29,6 +29,9 @@ from tasks.collect import collect_dataset, episode_sizes
 from tasks.rendering import offscreen_renderer
 from tasks.spaces import goal_observation_space
 
+# Raise whenever the scripted solvers or rendering change what is collected (part of the cache key).
+COLLECTION_VERSION = 1
+
 SUITE_ENVS = {"robosuite_lift": "Lift", "robosuite_door": "Door", "robosuite_stack": "Stack"}
 DEFAULTS: dict[str, Any] = {
     "control_freq": 20,  # Hz, robosuite's default

@@ -20,6 +20,10 @@ from tasks.tabletop.env import DEFAULTS, TabletopEnv, check_options
 from tasks.tabletop.policies import MixedDataPolicy
 from tasks.tabletop.specs import TASK_NAMES
 
+# Raise whenever the scenes, primitives, scripted policies or rendering change what is collected: the dataset cache
+# key includes it, so data from older code is collected anew instead of silently reused.
+COLLECTION_VERSION = 1
+
 # options that change the collected data; the success thresholds and evaluation seed do not
 DATA_OPTIONS = ("control_dt", "max_translation", "max_yaw", "camera", "settle_steps")
 
