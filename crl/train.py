@@ -64,7 +64,7 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
     return run_dir
 
 
-def _quiet_lightning() -> None:
+def quiet_lightning() -> None:
     import warnings
 
     # RunCSVLogger appends to an existing metrics.csv on resume; Lightning's warning says it would delete it
@@ -184,7 +184,7 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     from crl.tasks import check_task, ensure_dataset
 
     argv = list(argv or [])
-    _quiet_lightning()
+    quiet_lightning()
     start = time.time()
     check_task(cfg.task)
     apply_thread_settings(cfg.perf)

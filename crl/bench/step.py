@@ -46,6 +46,9 @@ def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, f
     from crl.data.datamodule import GoalDataModule
     from crl.module import StableCRL
     from crl.perf import apply_thread_settings
+    from crl.train import quiet_lightning
+
+    quiet_lightning()
 
     class Timer(L.Callback):
         def __init__(self):
