@@ -10,6 +10,7 @@ from lightning.pytorch.callbacks import RichProgressBar
 from omegaconf import DictConfig
 
 from crl.evaluate import evaluate, make_eval_envs, write_report
+from crl.loggers import log_videos
 from crl.policy import Policy
 
 
@@ -64,7 +65,9 @@ class GoalEvaluation(L.Callback):
             return
         report = self._evaluate(pl_module)
         self._log(trainer, report)
-        write_report(report, self.run_dir, step=trainer.global_step)
+        gifs = [self.run_dir / "videos" / f"goal_{k:02d}.gif" for k in report.get("_videos", {})]
+        write_report(report, self.run_dir, step=trainer.global_step)  # writes those GIFs
+        log_videos(trainer.loggers, gifs, trainer.global_step)
 
 
 class StepProgressBar(RichProgressBar):

@@ -124,33 +124,24 @@ def artifact_metadata(fmt: str, sample: bool, policy: Policy, checkpoint: dict, 
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    usage = "usage: python -m crl.export ckpt=<file.ckpt> format=torchscript|onnx out=<path> [sample=false] " \
-            "[overwrite=false]"
-    if any(a in ("-h", "--help") for a in argv):
-        print(usage)
+    from crl.cli import Arg, Tool
+
+    cli = Tool("python -m crl.export", "A trained policy as a self-contained TorchScript or ONNX file (+ a JSON "
+               "metadata file beside it) that runs without this project.", {
+        "ckpt": Arg(Path, help="the Lightning checkpoint"),
+        "format": Arg(str, choices=tuple(FORMATS), help="the file format"),
+        "out": Arg(Path, None, help="the output file (default: the checkpoint's path with .pt or .onnx)"),
+        "sample": Arg(bool, False, help="export the sampling policy instead of its mean action"),
+        "overwrite": Arg(bool, False, help="replace an existing output file"),
+    })
+
+    def run(args: dict) -> int:
+        out = args["out"] or args["ckpt"].with_suffix(FORMATS[args["format"]])
+        path = export_policy(args["ckpt"], args["format"], out, sample=args["sample"], overwrite=args["overwrite"])
+        print(f"exported {path} (+ {metadata_path(path).name})")
         return 0
-    known = {"ckpt", "format", "out", "sample", "overwrite"}
-    args: dict[str, str] = {}
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep or key not in known:
-            print(f"error: unknown argument '{arg}'; {usage[7:]}", file=sys.stderr)
-            return 2
-        args[key] = value
-    missing = [k for k in ("ckpt", "format") if k not in args]
-    if missing:
-        print(f"error: {', '.join(missing)} required; {usage[7:]}", file=sys.stderr)
-        return 2
-    flag = lambda k: args.get(k, "false").lower() in ("1", "true", "yes")  # noqa: E731
-    out = args.get("out") or str(Path(args["ckpt"]).with_suffix(FORMATS.get(args["format"], "")))
-    try:
-        path = export_policy(args["ckpt"], args["format"], out, sample=flag("sample"), overwrite=flag("overwrite"))
-    except (CheckpointError, ValueError, FileExistsError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(f"exported {path} (+ {metadata_path(path).name})")
-    return 0
+
+    return cli.main(argv, run, errors=(CheckpointError, ValueError, FileExistsError))
 
 
 if __name__ == "__main__":

@@ -49,3 +49,29 @@ def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
         loggers.append(WandbLogger(project=cfg.wandb_project, save_dir=str(run_dir), offline=offline,
                                    config=to_container(cfg)))
     return loggers
+
+
+def log_videos(loggers: list, gifs: list[Path], step: int) -> None:
+    """The evaluation's rollout GIFs (observation | goal) as videos in TensorBoard and wandb.
+
+    TensorBoard shows an animated GIF as an image summary; torch's `add_video` would re-encode the frames with
+    moviepy, which the project does not need, so the GIF files already written are sent as they are."""
+    from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
+
+    for logger in loggers:
+        if isinstance(logger, TensorBoardLogger):
+            from PIL import Image
+            from tensorboard.compat.proto.summary_pb2 import Summary
+
+            for gif in gifs:
+                with Image.open(gif) as im:
+                    width, height = im.size
+                image = Summary.Image(height=height, width=width, colorspace=3, encoded_image_string=gif.read_bytes())
+                summary = Summary(value=[Summary.Value(tag=f"eval/video/{gif.stem}", image=image)])
+                logger.experiment.file_writer.add_summary(summary, step)
+            logger.experiment.flush()
+        elif isinstance(logger, WandbLogger):
+            import wandb
+
+            logger.experiment.log({f"eval/video/{gif.stem}": wandb.Video(str(gif), format="gif") for gif in gifs},
+                                  step=step)

@@ -20,14 +20,23 @@ from pathlib import Path
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from crl.cli import flag, key_values
+from crl.cli import Arg, Tool
 from crl.data.format import DatasetError, DatasetWriter, open_dataset
 from real_eval.bridge import Trajectory, TrajectoryError, find_numpy, find_raw, read_numpy, read_raw
 
 ACTION_LOW = np.array([-0.05, -0.05, -0.05, -0.25, -0.25, -0.25, 0.0], np.float32)  # the robot's own clipping
 ACTION_HIGH = np.array([0.05, 0.05, 0.05, 0.25, 0.25, 0.25, 1.0], np.float32)
-USAGE = ("usage: python -m real_eval.convert src=<dir> out=<path> [format=raw|numpy] [image_size=128] "
-         "[latency_shift=auto|true|false] [overwrite=true]")
+CLI = Tool("python -m real_eval.convert", "Bridge data (raw folders or numpy exports) into the project's dataset "
+           "format; atomic, idempotent, with a report of what was skipped and why.", {
+    "src": Arg(Path, help="the Bridge data folder"),
+    "out": Arg(Path, help="the dataset folder to write"),
+    "format": Arg(str, "raw", choices=("raw", "numpy"), help="the source layout"),
+    "image_size": Arg(int, 128, min=8, help="square frame size of the output"),
+    "latency_shift": Arg(str, "auto", choices=("auto", "true", "false"),
+                         help="pair each action with the next frame (Bridge's recording latency); auto decides per "
+                              "source"),
+    "overwrite": Arg(bool, False, help="replace an existing out dataset"),
+})
 
 
 def _fingerprint(files: list[Path]) -> str:
@@ -112,25 +121,19 @@ def _add(writer: DatasetWriter, traj: Trajectory) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        args = key_values(argv, {"src", "out", "format", "image_size", "latency_shift", "overwrite"},
-                          required=["src", "out"])
-        shift = args.get("latency_shift", "auto").lower()
-        if shift not in ("auto", "true", "false"):
-            raise ValueError(f"latency_shift: expected auto, true or false, got {shift!r}")
-        report = convert(args["src"], args["out"], args.get("format", "raw"), int(args.get("image_size", 128)),
-                         None if shift == "auto" else shift == "true", flag(args, "overwrite"))
-    except (ValueError, FileNotFoundError, FileExistsError, DatasetError) as exc:
-        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
-        return 2
-    state = "already converted, unchanged" if report.get("unchanged") else "converted"
-    print(f"{args['out']}: {state}: {report['converted']} trajectories, {report['frames']} frames; "
-          f"{len(report['skipped'])} skipped")
-    for s in report["skipped"]:
-        print(f"  skipped {s['trajectory']}: {s['reason']}")
-    print(json.dumps({k: v for k, v in report.items() if k != "skipped"}))
-    return 0
+    def run(args: dict) -> int:
+        shift = args["latency_shift"]
+        report = convert(args["src"], args["out"], args["format"], args["image_size"],
+                         None if shift == "auto" else shift == "true", args["overwrite"])
+        state = "already converted, unchanged" if report.get("unchanged") else "converted"
+        print(f"{args['out']}: {state}: {report['converted']} trajectories, {report['frames']} frames; "
+              f"{len(report['skipped'])} skipped")
+        for s in report["skipped"]:
+            print(f"  skipped {s['trajectory']}: {s['reason']}")
+        print(json.dumps({k: v for k, v in report.items() if k != "skipped"}))
+        return 0
+
+    return CLI.main(argv, run, errors=(ValueError, FileNotFoundError, FileExistsError, DatasetError))
 
 
 if __name__ == "__main__":

@@ -23,15 +23,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from crl.cli import key_values
+from crl.cli import Arg, Tool
 from crl.config import from_container
 from crl.data.format import DatasetError, open_dataset
 from crl.data.sampling import split_episodes
 from crl.networks import build_networks, to_float_image
 from crl.policy import CheckpointError, Policy, load_checkpoint
 
-USAGE = ("usage: python -m real_eval.offline data=<dataset> ckpt=<checkpoint.ckpt> [out=<dir>] [episodes=val|all] "
-         "[negatives=255]")
+CLI = Tool("python -m real_eval.offline", "Offline evaluation of a checkpoint on a dataset's episodes: action errors, "
+           "gripper accuracy, critic accuracy, Q against time, goal retrieval.", {
+    "data": Arg(Path, help="the dataset folder"),
+    "ckpt": Arg(Path, help="the Lightning checkpoint"),
+    "out": Arg(Path, None, help="report folder (default: <run>/offline next to the checkpoint's folder)"),
+    "episodes": Arg(str, "val", choices=("val", "all"), help="the validation split, or every episode"),
+    "negatives": Arg(int, 255, min=1, help="other episodes' goals per retrieval query"),
+})
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:
@@ -178,20 +184,14 @@ def write_report(report: dict, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        args = key_values(argv, {"data", "ckpt", "out", "episodes", "negatives"}, required=["data", "ckpt"])
-        if args.get("episodes", "val") not in ("val", "all"):
-            raise ValueError(f"episodes: expected val or all, got {args['episodes']!r}")
-        report = evaluate_offline(args["data"], args["ckpt"], args.get("episodes", "val"),
-                                  int(args.get("negatives", 255)))
-        page = write_report(report, Path(args.get("out", Path(args["ckpt"]).parent.parent / "offline")))
-    except (ValueError, DatasetError, CheckpointError) as exc:
-        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
-        return 2
-    print(page)
-    print(json.dumps({k: v for k, v in report.items() if k != "q_time_rank_correlations"}, indent=2))
-    return 0
+    def run(args: dict) -> int:
+        report = evaluate_offline(args["data"], args["ckpt"], args["episodes"], args["negatives"])
+        page = write_report(report, args["out"] or Path(args["ckpt"]).parent.parent / "offline")
+        print(page)
+        print(json.dumps({k: v for k, v in report.items() if k != "q_time_rank_correlations"}, indent=2))
+        return 0
+
+    return CLI.main(argv, run, errors=(ValueError, DatasetError, CheckpointError))
 
 
 if __name__ == "__main__":

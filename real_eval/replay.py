@@ -23,12 +23,18 @@ from pathlib import Path
 import numpy as np
 
 import tasks  # noqa: F401  (EGL before mujoco)
-from crl.cli import key_values
+from crl.cli import Arg, Tool
 from real_eval.bridge import Trajectory, TrajectoryError, find_raw, read_raw
 from real_eval.synth import read_sim_state
 from tasks.widowx import SimulatedArm
 
-USAGE = "usage: python -m real_eval.replay data=<dir> [ckpt=<policy file>] [out=<report.json>] [image_size=128]"
+CLI = Tool("python -m real_eval.replay", "Replay recorded Bridge episodes on the simulated WidowX: action replay "
+           "against the recorded states, and with a policy, one-step and closed-loop errors.", {
+    "data": Arg(Path, help="the Bridge raw data folder"),
+    "ckpt": Arg(Path, None, help="a policy to evaluate on the episodes"),
+    "out": Arg(Path, None, help="write the full report there as JSON"),
+    "image_size": Arg(int, 128, min=8, help="frame size the policy sees"),
+})
 EE_SUCCESS = 0.03  # closed loop: end effector within this of the goal's
 CUBE_SUCCESS = 0.08  # closed loop: the cube within this of its goal (the paper's object threshold)
 
@@ -124,17 +130,14 @@ def replay(data: str | Path, ckpt: str | None = None, image_size: int = 128) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        args = key_values(argv, {"data", "ckpt", "out", "image_size"}, required=["data"])
-        report = replay(args["data"], args.get("ckpt"), int(args.get("image_size", 128)))
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
-        return 2
-    if "out" in args:
-        Path(args["out"]).write_text(json.dumps(report, indent=2))
-    print(json.dumps(report["summary"], indent=2))
-    return 0
+    def run(args: dict) -> int:
+        report = replay(args["data"], args["ckpt"], args["image_size"])
+        if args["out"]:
+            args["out"].write_text(json.dumps(report, indent=2))
+        print(json.dumps(report["summary"], indent=2))
+        return 0
+
+    return CLI.main(argv, run, errors=(ValueError, FileNotFoundError))
 
 
 if __name__ == "__main__":

@@ -23,14 +23,26 @@ import imageio.v3 as iio
 import numpy as np
 from PIL import Image
 
-from crl.cli import key_values
+from crl.cli import Arg, Tool, UsageError
 from real_eval.robot import ReplayRobot, Robot, SafetyLimits, SafetyStop, SimRobot
 
-USAGE = ("usage: python -m real_eval.run adapter=sim|widowx|replay ckpt=<policy> goal_image=<png> [steps=120] "
-         "[host=H port=5556 timeout_s=5 safe_pose=x,y,z,roll,pitch,yaw] [data=<episode folder>] [out=<dir>] "
-         "[max_translation=0.05] [max_rotation=0.25]")
-ARGS = {"adapter", "ckpt", "goal_image", "steps", "host", "port", "data", "out", "max_translation", "max_rotation",
-        "image_size", "timeout_s", "safe_pose"}
+CLI = Tool("python -m real_eval.run", "Run a policy towards a goal image on a robot adapter: the simulated arm, a "
+           "recorded episode, or a WidowX behind bridge_data_robot's action server. Every action is clipped by "
+           "the safety limits before it is sent.", {
+    "adapter": Arg(str, choices=("sim", "widowx", "replay"), help="where the actions go"),
+    "ckpt": Arg(Path, help="the policy: a Lightning checkpoint, TorchScript or ONNX file"),
+    "goal_image": Arg(Path, help="the goal as an image file"),
+    "steps": Arg(int, 120, min=1, help="actions to send at most"),
+    "image_size": Arg(int, None, min=8, help="observation size (default: the policy's)"),
+    "max_translation": Arg(float, 0.05, min=0, help="per-step end-effector translation limit, metres"),
+    "max_rotation": Arg(float, 0.25, min=0, help="per-step rotation limit, radians"),
+    "data": Arg(Path, None, help="adapter=replay: the recorded episode folder"),
+    "host": Arg(str, None, help="adapter=widowx: the action server's host"),
+    "port": Arg(int, 5556, min=1, help="adapter=widowx: its port"),
+    "timeout_s": Arg(float, 5.0, min=0.1, help="adapter=widowx: seconds to wait for each reply"),
+    "safe_pose": Arg(str, None, help="adapter=widowx: x,y,z,roll,pitch,yaw to move to when the episode ends"),
+    "out": Arg(Path, None, help="record folder (default: runs/robot-<adapter>-<time>)"),
+})
 
 
 def load_goal(path: str | Path, size: int) -> np.ndarray:
@@ -41,29 +53,36 @@ def load_goal(path: str | Path, size: int) -> np.ndarray:
         return np.asarray(im.convert("RGB").resize((size, size), Image.BILINEAR))
 
 
-def make_robot(args: dict[str, str], safety: SafetyLimits, image_size: int) -> Robot:
-    adapter = args.get("adapter")
+def make_robot(args: dict, safety: SafetyLimits, image_size: int) -> Robot:
+    adapter = args["adapter"]
     if adapter == "sim":
         return SimRobot(image_size, safety=safety)
     if adapter == "replay":
-        if "data" not in args:
-            raise ValueError("adapter=replay needs data=<recorded episode folder>")
+        if args["data"] is None:
+            raise UsageError("adapter=replay needs data=<recorded episode folder>")
         robot = ReplayRobot(args["data"], image_size, safety)
         safety.max_steps = min(safety.max_steps, len(robot.traj.actions))  # no further than the recording
         return robot
     if adapter == "widowx":
         from real_eval.widowx_remote import WidowXClient
 
-        if "host" not in args:
-            raise ValueError("adapter=widowx needs host= (and port=, default 5556): the robot is opt-in")
-        safe_pose = None
-        if "safe_pose" in args:
-            safe_pose = [float(v) for v in args["safe_pose"].split(",")]
-            if len(safe_pose) != 6:
-                raise ValueError(f"safe_pose: expected x,y,z,roll,pitch,yaw (6 numbers), got {args['safe_pose']!r}")
-        return WidowXClient(args["host"], int(args.get("port", 5556)), image_size,
-                            timeout_s=float(args.get("timeout_s", 5.0)), safety=safety, safe_pose=safe_pose)
+        if args["host"] is None:
+            raise UsageError("adapter=widowx needs host= (and port=, default 5556): the robot is opt-in")
+        return WidowXClient(args["host"], args["port"], image_size, timeout_s=args["timeout_s"], safety=safety,
+                            safe_pose=parse_pose(args["safe_pose"]))
     raise ValueError(f"adapter: expected sim, widowx or replay, got {adapter!r}")
+
+
+def parse_pose(text: str | None) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        pose = [float(v) for v in text.split(",")]
+    except ValueError:
+        pose = []
+    if len(pose) != 6:
+        raise UsageError(f"safe_pose: expected x,y,z,roll,pitch,yaw (6 numbers), got {text!r}")
+    return pose
 
 
 def run_episode(robot: Robot, policy, goal: np.ndarray, steps: int) -> dict:
@@ -92,21 +111,23 @@ def run_episode(robot: Robot, policy, goal: np.ndarray, steps: int) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(CLI.help())
+        return 0
     try:
-        args = key_values(argv, ARGS, required=["adapter", "ckpt", "goal_image"])
+        args = CLI.parse(argv)
         from crl.policy import load_policy
 
         policy = load_policy(args["ckpt"], sample=False)
-        size = int(args.get("image_size", policy.image_size[0]))
+        size = args["image_size"] or policy.image_size[0]
         goal = load_goal(args["goal_image"], size)
-        steps = int(args.get("steps", 120))
-        safety = SafetyLimits(float(args.get("max_translation", 0.05)), float(args.get("max_rotation", 0.25)),
-                              max_steps=steps)
+        steps = args["steps"]
+        safety = SafetyLimits(args["max_translation"], args["max_rotation"], max_steps=steps)
         robot = make_robot(args, safety, size)
     except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
-    out = Path(args.get("out", f"runs/robot-{args['adapter']}-{time.strftime('%Y%m%d-%H%M%S')}"))
+    out = args["out"] or Path(f"runs/robot-{args['adapter']}-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     try:
         with robot:

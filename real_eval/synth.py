@@ -23,14 +23,21 @@ import numpy as np
 from PIL import Image
 
 import tasks  # noqa: F401  (EGL before mujoco)
-from crl.cli import flag, key_values
+from crl.cli import Arg, Tool
 from tasks.tabletop import specs
 from tasks.tabletop.env import TabletopEnv
 from tasks.tabletop.primitives import Pick, Place, PlanPolicy, Reach, random_arm
 from tasks.tabletop.scene import TASK_WORKSPACE, SceneState
 from tasks.widowx import BRIDGE_WORKSPACE, euler_to_matrix
 
-USAGE = "usage: python -m real_eval.synth out=<dir> episodes=N [steps=40] [image_size=128] [seed=0] [overwrite=true]"
+CLI = Tool("python -m real_eval.synth", "Synthetic Bridge episodes (raw layout) recorded from the simulated WidowX.", {
+    "out": Arg(Path, help="the folder to write (Bridge raw layout)"),
+    "episodes": Arg(int, min=1, help="how many episodes"),
+    "steps": Arg(int, 40, min=1, help="actions per episode (5 Hz)"),
+    "image_size": Arg(int, 128, min=8, help="JPEG frame size in pixels"),
+    "seed": Arg(int, 0, help="seed of the scenes and motions"),
+    "overwrite": Arg(bool, False, help="replace an existing out folder"),
+})
 RECORDED = "2026-01-01_12-00-00"  # after 2021-07-23: no latency shift
 
 
@@ -140,17 +147,13 @@ def read_sim_state(folder: str | Path) -> tuple[SceneState, SceneState] | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        args = key_values(argv, {"out", "episodes", "steps", "image_size", "seed", "overwrite"},
-                          required=["out", "episodes"])
-        path = synth(args["out"], int(args["episodes"]), int(args.get("steps", 40)),
-                     int(args.get("image_size", 128)), int(args.get("seed", 0)), flag(args, "overwrite"))
-    except (ValueError, FileExistsError) as exc:
-        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
-        return 2
-    print(f"{path}: {args['episodes']} synthetic Bridge episodes")
-    return 0
+    def run(args: dict) -> int:
+        path = synth(args["out"], args["episodes"], args["steps"], args["image_size"], args["seed"],
+                     args["overwrite"])
+        print(f"{path}: {args['episodes']} synthetic Bridge episodes")
+        return 0
+
+    return CLI.main(argv, run, errors=(ValueError, FileExistsError))
 
 
 if __name__ == "__main__":

@@ -137,38 +137,47 @@ def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, poli
 
 
 # ------------------------------------------------------------------------------------------------------ CLI
-USAGE = ("usage: python -m tasks.collect task=<name|all> [transitions=N | episodes=N] [out=PATH] [workers=2] "
-         "[image_size=48] [seed=0] [overwrite=true | resume=true]")
-_ARGS = {"task", "transitions", "episodes", "out", "workers", "image_size", "seed", "overwrite", "resume"}
+def _cli():
+    from crl.cli import Arg, Tool
+
+    return Tool("python -m tasks.collect", "Collect a task's offline dataset with its scripted data policies, into "
+                "the cache folder training uses (or out=). Atomic: an interrupted collection leaves nothing behind.", {
+        "task": Arg(str, help="a task name, or all: the mixed tabletop dataset the five tabletop tasks share"),
+        "transitions": Arg(int, None, min=1, help="collect until this many transitions (default: the task's)"),
+        "episodes": Arg(int, None, min=1, help="collect this many episodes instead"),
+        "out": Arg(Path, None, help="the dataset folder (default: the cache folder training looks in)"),
+        "workers": Arg(int, None, min=1, help="collection processes (default: the task's)"),
+        "image_size": Arg(int, None, min=8, help="square image size (default: the task's)"),
+        "seed": Arg(int, None, help="collection seed (default: the task's)"),
+        "overwrite": Arg(bool, False, help="replace an existing dataset"),
+        "resume": Arg(bool, False, help="keep an existing dataset collected with the same settings"),
+    })
 
 
 def main(argv: list[str] | None = None) -> int:
-    from crl.cli import flag, key_values
     from crl.config import ConfigError, load_config
     from crl.data.format import DatasetError, open_dataset
     from crl.tasks import collection_key, dataset_path, load_task
 
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        args = key_values(argv, _ARGS, required=["task"])
-        overwrite, resume = flag(args, "overwrite"), flag(args, "resume")
+    def run(args: dict) -> int:
+        overwrite, resume = args["overwrite"], args["resume"]
         if overwrite and resume:
             raise ValueError("overwrite=true and resume=true exclude each other")
         name = "drawer" if args["task"] == "all" else args["task"]  # the five tabletop tasks share one dataset
         overrides = [f"task={name}"]
-        if "transitions" in args:
+        if args["transitions"] is not None:
             overrides += [f"task.collect.transitions={args['transitions']}"]
-        if "episodes" in args:
+        if args["episodes"] is not None:
             overrides += [f"task.collect.episodes={args['episodes']}", "task.collect.transitions=null"]
-        overrides += [f"task.collect.{k}={args[k]}" for k in ("workers", "seed") if k in args]
-        overrides += [f"task.image_size={args['image_size']}"] if "image_size" in args else []
+        overrides += [f"task.collect.{k}={args[k]}" for k in ("workers", "seed") if args[k] is not None]
+        overrides += [f"task.image_size={args['image_size']}"] if args["image_size"] is not None else []
         try:
             cfg = load_config(overrides)
         except ConfigError as exc:
             if "unknown task" in str(exc):
                 raise ConfigError(f"{exc} (or all: the mixed tabletop dataset)") from None
             raise
-        out = Path(args["out"]).expanduser() if "out" in args else dataset_path(cfg)
+        out = args["out"] or dataset_path(cfg)
         if out.exists() and not overwrite:
             if not resume:
                 raise FileExistsError(f"out: {out} already exists; pass overwrite=true to replace it or resume=true "
@@ -181,16 +190,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{out}: complete, collected with these settings; nothing to do (collection is atomic, so a "
                   "dataset that exists is whole)")
             return 0
-    except (ValueError, ConfigError, DatasetError, FileExistsError) as exc:
-        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
-        return 2
-    start = time.perf_counter()
-    path = load_task(cfg.task).collect(cfg.task, out, overwrite=overwrite)
-    meta = open_dataset(path).meta
-    transitions = meta["num_frames"] - meta["num_episodes"]
-    print(f"{path}: {meta['num_episodes']} episodes, {meta['num_frames']} frames, {transitions} transitions "
-          f"in {time.perf_counter() - start:.0f} s")
-    return 0
+        start = time.perf_counter()
+        path = load_task(cfg.task).collect(cfg.task, out, overwrite=overwrite)
+        meta = open_dataset(path).meta
+        transitions = meta["num_frames"] - meta["num_episodes"]
+        print(f"{path}: {meta['num_episodes']} episodes, {meta['num_frames']} frames, {transitions} transitions "
+              f"in {time.perf_counter() - start:.0f} s")
+        return 0
+
+    return _cli().main(argv, run, errors=(ValueError, ConfigError, DatasetError, FileExistsError))
 
 
 if __name__ == "__main__":

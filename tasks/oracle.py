@@ -16,12 +16,10 @@ from pathlib import Path
 import numpy as np
 
 import tasks
-from crl.cli import key_values
+from crl.cli import Arg, Tool
 from tasks.tabletop import TASK_NAMES
 from tasks.tabletop.env import TabletopEnv
 from tasks.tabletop.policies import Oracle
-
-USAGE = "usage: python -m tasks.oracle [task=all|<name>] [goals=50] [horizon=400] [out=<file.json>]"
 
 
 def run_oracle(task: str, goals: int = 50, horizon: int = 400) -> dict:
@@ -47,29 +45,32 @@ def run_oracle(task: str, goals: int = 50, horizon: int = 400) -> dict:
             "failed_goals": [k for k, ok in enumerate(successes) if not ok]}
 
 
+CLI = Tool("python -m tasks.oracle", "A state-access scripted oracle on each task's evaluation goals: shows every "
+           "goal is reachable with the task's controls and horizon.", {
+    "task": Arg(str, "all", choices=("all", *TASK_NAMES), help="one task, or all five"),
+    "goals": Arg(int, 50, min=1, help="the first this many evaluation goals"),
+    "horizon": Arg(int, 400, min=1, help="steps per episode"),
+    "out": Arg(Path, None, help="write the rows there as JSON"),
+})
+
+
 def main(argv: list[str] | None = None) -> int:
-    try:
-        args = key_values(sys.argv[1:] if argv is None else argv, {"task", "goals", "horizon", "out"})
-    except ValueError as exc:
-        print(f"error: {exc}\n{USAGE}", file=sys.stderr)
-        return 2
-    name = args.get("task", "all")
-    names = TASK_NAMES if name == "all" else (name,)
-    if any(n not in TASK_NAMES for n in names):
-        print(f"error: task={name!r}: the oracle covers all, {', '.join(TASK_NAMES)}", file=sys.stderr)
-        return 2
-    rows = []
-    print("| task | successes | rate | mean steps to finish the plan | wall time (s) |\n|---|---|---|---|---|")
-    for n in names:
-        start = time.perf_counter()
-        row = run_oracle(n, int(args.get("goals", 50)), int(args.get("horizon", 400)))
-        row["wall_s"] = round(time.perf_counter() - start, 1)
-        rows.append(row)
-        print(f"| {n} | {row['successes']}/{row['goals']} | {row['success_rate']:.2f} | "
-              f"{row['mean_plan_steps']:.0f} | {row['wall_s']} |", flush=True)
-    if "out" in args:
-        Path(args["out"]).write_text(json.dumps(rows, indent=2))
-    return 0
+    def run(args: dict) -> int:
+        names = TASK_NAMES if args["task"] == "all" else (args["task"],)
+        rows = []
+        print("| task | successes | rate | mean steps to finish the plan | wall time (s) |\n|---|---|---|---|---|")
+        for n in names:
+            start = time.perf_counter()
+            row = run_oracle(n, args["goals"], args["horizon"])
+            row["wall_s"] = round(time.perf_counter() - start, 1)
+            rows.append(row)
+            print(f"| {n} | {row['successes']}/{row['goals']} | {row['success_rate']:.2f} | "
+                  f"{row['mean_plan_steps']:.0f} | {row['wall_s']} |", flush=True)
+        if args["out"]:
+            args["out"].write_text(json.dumps(rows, indent=2))
+        return 0
+
+    return CLI.main(argv, run)
 
 
 if __name__ == "__main__":

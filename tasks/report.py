@@ -14,7 +14,7 @@ import imageio.v3 as iio
 import numpy as np
 
 import tasks  # noqa: F401  (EGL before mujoco)
-from crl.cli import key_values
+from crl.cli import Arg, Tool
 from tasks.tabletop import TASK_NAMES, specs
 from tasks.tabletop.analysis import dataset_report
 from tasks.tabletop.env import DEFAULTS, TabletopEnv
@@ -121,16 +121,21 @@ def write_report(data: Path, oracle_rows: list[dict], out: Path) -> Path:
     return page
 
 
+CLI = Tool("python -m tasks.report", "The tasks page (docs/tasks.md): task images, success rules, the mixed "
+           "dataset's statistics and, if given, the oracle's results.", {
+    "data": Arg(Path, help="the mixed tabletop dataset folder"),
+    "oracle": Arg(Path, None, help="the oracle's JSON rows (python -m tasks.oracle out=...)"),
+    "out": Arg(Path, Path("docs"), help="the folder the page and images go to"),
+})
+
+
 def main(argv: list[str] | None = None) -> int:
-    try:
-        args = key_values(sys.argv[1:] if argv is None else argv, {"data", "oracle", "out"}, required=["data"])
-    except ValueError as exc:
-        print(f"error: {exc}\nusage: python -m tasks.report data=<mixed dataset> [oracle=<json>] [out=docs]",
-              file=sys.stderr)
-        return 2
-    rows = json.loads(Path(args["oracle"]).read_text()) if "oracle" in args else []
-    print(write_report(Path(args["data"]), rows, Path(args.get("out", "docs"))))
-    return 0
+    def run(args: dict) -> int:
+        rows = json.loads(args["oracle"].read_text()) if args["oracle"] else []
+        print(write_report(args["data"], rows, args["out"]))
+        return 0
+
+    return CLI.main(argv, run, errors=(FileNotFoundError, json.JSONDecodeError))
 
 
 if __name__ == "__main__":

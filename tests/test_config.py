@@ -66,15 +66,44 @@ def test_help_lists_groups_options_and_keys(capsys):
     assert help_text() in out
 
 
-def test_key_value_command_lines_name_every_bad_argument():
-    from crl.cli import flag, key_values
+def test_the_tools_command_line_is_typed_strict_and_ranged():
+    from pathlib import Path
 
-    assert key_values(["a=1", "b=x=y"], {"a", "b"}, required=["a"]) == {"a": "1", "b": "x=y"}
-    with pytest.raises(ValueError, match=r"unknown or malformed \['c=2', 'oops'\]; missing \['a='\]"):
-        key_values(["c=2", "oops"], {"a", "b"}, required=["a"])
-    assert flag({"x": "True"}, "x") and not flag({}, "x")
-    with pytest.raises(ValueError, match="x: expected true or false, got 'yes'"):
-        flag({"x": "yes"}, "x")
+    from crl.cli import Arg, Tool, UsageError
+
+    tool = Tool("python -m t", "A tool.", {"out": Arg(Path, help="where"), "n": Arg(int, 3, min=1, help="how many"),
+                                           "x": Arg(float, 0.5), "on": Arg(bool, False),
+                                           "mode": Arg(str, "a", choices=("a", "b"))})
+    assert tool.parse(["out=~/d", "n=7", "on=TRUE"]) == {"out": Path("~/d").expanduser(), "n": 7, "x": 0.5,
+                                                         "on": True, "mode": "a"}
+    for argv, message in [(["n=2"], r"^missing out= \(python -m t --help lists the keys\)$"),
+                          (["out=d", "n=abc"], r"^n: expected an integer, got 'abc'$"),
+                          (["out=d", "n=0"], r"^n: expected int >= 1, got 0$"),
+                          (["out=d", "x=fast"], r"^x: expected a number, got 'fast'$"),
+                          (["out=d", "on=ture"], r"^on: expected true or false, got 'ture'$"),
+                          (["out=d", "mode=c"], r"^mode: expected one of a, b, got 'c'$"),
+                          (["out=d", "bogus=1"], r"^bogus: unknown key; keys: out, n, x, on, mode$"),
+                          (["out=d", "oops"], r"^'oops': expected key=value"),
+                          (["out="], r"^out: expected a value after 'out='$")]:
+        with pytest.raises(UsageError, match=message):
+            tool.parse(argv)
+    help_text = tool.help()
+    assert help_text.startswith("usage: python -m t out=<path> [key=value ...]")
+    assert "n=<int >= 1>" in help_text and "how many (default: 3)" in help_text and "where (required)" in help_text
+
+
+@pytest.mark.parametrize("module", ["tasks.collect", "tasks.oracle", "tasks.report", "real_eval.synth",
+                                    "real_eval.convert", "real_eval.offline", "real_eval.replay", "real_eval.run",
+                                    "crl.export"])
+def test_every_tool_answers_help_and_gives_one_line_errors_with_exit_2(module, capsys):
+    import importlib
+
+    main = importlib.import_module(module).main
+    assert main(["--help"]) == 0
+    assert capsys.readouterr().out.startswith(f"usage: python -m {module}")
+    assert main(["no_such_key=1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: no_such_key: unknown key") and len(err.strip().splitlines()) == 1
 
 
 def test_an_experiment_can_be_a_users_own_file(tmp_path):

@@ -134,3 +134,18 @@ def test_the_data_module_gives_each_device_its_share_of_the_global_batch(tmp_pat
     dm.trainer = SimpleNamespace(global_rank=0, world_size=3, global_step=0)
     with pytest.raises(ValueError, match="data.batch_size: 64 does not split evenly over 3 processes"):
         dm.train_dataloader()
+
+
+def test_a_dataset_without_states_refuses_task_obs_state_naming_the_file_and_the_valid_choice(tmp_path):
+    from crl.data.format import DatasetError, DatasetWriter
+
+    path = tmp_path / "images-only"
+    with DatasetWriter(path, task="bridge", image_size=4, state_dim=0, action_low=-np.ones(2),
+                       action_high=np.ones(2)) as writer:
+        writer.add_episode(image=np.zeros((5, 4, 4, 3), np.uint8), state=np.zeros((5, 0), np.float32),
+                           action=np.zeros((5, 2), np.float32))
+    kwargs = dict(batch_size=2, goal_sampling="geometric", goal_discount=0.9, val_fraction=0.0, val_batches=1,
+                  num_workers=0, seed=0)
+    GoalDataModule(path, **kwargs, obs="image")  # images are there
+    with pytest.raises(DatasetError, match=r"state\.npy: field 'state' has shape \(5, 0\).*valid here: task.obs=image"):
+        GoalDataModule(path, **kwargs, obs="state")

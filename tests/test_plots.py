@@ -38,3 +38,41 @@ def test_the_png_is_written_from_metrics_csv(tmp_path):
     csv.write_text("step,train/critic/loss,eval/success_rate\n9,1.38,\n19,,0.5\n")
     out = learning_curve(csv, tmp_path / "lc.png", "t", batch_size=8)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rollout_gifs_reach_tensorboard_as_animated_images(tmp_path):
+    import imageio.v2 as imageio
+    import numpy as np
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from crl.loggers import log_videos
+
+    gif = tmp_path / "goal_00.gif"
+    frames = [np.full((8, 16, 3), v, np.uint8) for v in (0, 128, 255)]
+    imageio.mimsave(gif, frames, duration=200, loop=0)
+    logger = TensorBoardLogger(tmp_path, name="tb", version="")
+    log_videos([logger], [gif], step=7)
+    events = EventAccumulator(str(tmp_path / "tb")).Reload()
+    [image] = events.Images("eval/video/goal_00")
+    assert (image.step, image.width, image.height) == (7, 16, 8)
+    assert image.encoded_image_string == gif.read_bytes()  # the GIF itself: TensorBoard animates it
+
+
+def test_rollout_gifs_reach_wandb_as_videos(tmp_path, monkeypatch):
+    import imageio.v2 as imageio
+    import numpy as np
+    import wandb
+    from lightning.pytorch.loggers import WandbLogger
+
+    from crl.loggers import log_videos
+
+    gif = tmp_path / "goal_03.gif"
+    imageio.mimsave(gif, [np.zeros((8, 8, 3), np.uint8)] * 2, duration=200, loop=0)
+    logged = []
+    logger = WandbLogger.__new__(WandbLogger)
+    monkeypatch.setattr(WandbLogger, "experiment", property(lambda self: type("Run", (), {
+        "log": lambda _, data, step: logged.append((data, step))})()))
+    log_videos([logger], [gif], step=11)
+    [(data, step)] = logged
+    assert step == 11 and isinstance(data["eval/video/goal_03"], wandb.Video)

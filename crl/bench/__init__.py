@@ -9,7 +9,8 @@
 `overrides` are `crl.train`'s (`experiment=`, `perf=fast`, `algo.mlp_width=1024`, ...). Keys of the benchmark itself:
 `bench.steps` (timed steps, default 20), `bench.warmup` (default 5), `bench.action_dim` (default 5),
 `bench.repeats` (latency calls, default 500), `bench.out` (write the results as JSON there), and for
-`suite=speed` `bench.grid` (`full`, the default, or `small`: batch 256 and 48 px only).
+`suite=speed` `bench.grid` (`full`, the default; `cpu`: without the paper's networks at batch 2048 and 128 px,
+which need more than 24 GiB; `small`: batch 256 and 48 px only).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 
 BENCH_KEYS = {"bench.steps": int, "bench.warmup": int, "bench.action_dim": int, "bench.repeats": int,
               "bench.out": str, "bench.grid": str}
+BENCH_MIN = {"bench.steps": 1, "bench.warmup": 0, "bench.action_dim": 1, "bench.repeats": 1}
 SUITES = ("step", "speed", "pieces", "precision")
 
 
@@ -36,6 +38,8 @@ def _split(argv: list[str]) -> tuple[dict, list[str]]:
                 own[key] = BENCH_KEYS.get(key, str)(value)
             except ValueError as exc:
                 raise ConfigError(f"{key}: expected an integer, got {value!r}") from exc
+            if key in BENCH_MIN and own[key] < BENCH_MIN[key]:
+                raise ConfigError(f"{key}: expected an integer >= {BENCH_MIN[key]}, got {value}")
         else:
             rest.append(arg)
     if own.get("suite", "step") not in SUITES:
@@ -86,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         own, rest = _split(argv)
+        if "latency" in own and not Path(own["latency"]).expanduser().is_file():
+            raise ConfigError(f"latency: {own['latency']} is not a file (expected a .ckpt, .pt or .onnx policy)")
         if "latency" in own:
             from crl.bench.step import latency
 

@@ -15,14 +15,22 @@ import time
 NETWORKS = {"default": [], "paper": ["algo.mlp_width=1024", "algo.mlp_depth=4"]}
 
 
+# The paper's networks at 128 px and batch 2048 need more than 24 GiB in fp32 on a CPU (the Linux OOM killer ended
+# that cell on the development machine): `full` includes it, for machines with the memory; `cpu` leaves it out.
+TOO_BIG_FOR_24_GIB = {("paper", 2048, 128)}
+
+
 def grid(kind: str) -> list[tuple[str, int, int]]:
     if kind == "small":
         return [(net, 256, 48) for net in NETWORKS]
+    full = list(itertools.product(NETWORKS, (256, 2048), (48, 128)))
+    if kind == "cpu":
+        return [cell for cell in full if cell not in TOO_BIG_FOR_24_GIB]
     if kind != "full":
         from crl.config import ConfigError
 
-        raise ConfigError(f"bench.grid: expected full or small, got {kind!r}")
-    return list(itertools.product(NETWORKS, (256, 2048), (48, 128)))
+        raise ConfigError(f"bench.grid: expected full, cpu or small, got {kind!r}")
+    return full
 
 
 def run_speed_suite(overrides: list[str], steps: int, warmup: int, action_dim: int, kind: str = "full") -> list[dict]:
@@ -43,6 +51,7 @@ def run_speed_suite(overrides: list[str], steps: int, warmup: int, action_dim: i
             row[perf] = result
         row["fast_over_fp32_reference"] = row["fp32"]["reference_ms"] / row["fast"]["full_ms"]
         rows.append(row)
+        print_table([row], header=n == 0)  # each cell as it completes: a cell that runs out of memory loses no other
         elapsed = time.time() - started
         eta = elapsed / (n + 1) * (len(cells) - n - 1)
         print(f"[{n + 1}/{len(cells)}] {net} batch {batch} {size}px done, ETA {eta / 60:.1f} min", flush=True)
@@ -50,18 +59,19 @@ def run_speed_suite(overrides: list[str], steps: int, warmup: int, action_dim: i
     return rows
 
 
-def print_table(rows: list[dict]) -> None:
-    header = ("| networks | batch | px | perf | full loop ms/step | transitions/s | bare eager ms/step | "
-              "bare / full | outside the step | fast loop vs fp32 bare |")
-    print("\n" + header)
-    print("|" + " --- |" * (header.count("|") - 1))
+def print_table(rows: list[dict], header: bool = True) -> None:
+    columns = ("| networks | batch | px | perf | full loop ms/step | transitions/s | bare eager ms/step | "
+               "bare / full | outside the step | fast loop vs fp32 bare |")
+    if header:
+        print("\n" + columns)
+        print("|" + " --- |" * (columns.count("|") - 1))
     for row in rows:
         for perf in ("fp32", "fast"):
             r = row[perf]
             speedup = f"{row['fast_over_fp32_reference']:.2f}x" if perf == "fast" else ""
             print(f"| {row['networks']} | {row['batch']} | {row['image']} | {perf} | {r['full_ms']:.1f} | "
                   f"{row['batch'] / r['full_ms'] * 1000:.0f} | {r['reference_ms']:.1f} | "
-                  f"{r['reference_ms'] / r['full_ms']:.2f} | {100 * r['outside_share']:.1f}% | {speedup} |")
+                  f"{r['reference_ms'] / r['full_ms']:.2f} | {100 * r['outside_share']:.1f}% | {speedup} |", flush=True)
 
 
 PIECES = [

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from crl.data.format import EpisodeDataset, open_dataset
+from crl.data.format import DatasetError, EpisodeDataset, open_dataset
 from crl.data.sampling import TransitionSampler, split_episodes
 
 _TRAIN, _VAL = 0, 1  # stream ids mixed into the seeds
@@ -109,6 +109,9 @@ class GoalDataModule(L.LightningDataModule):
             raise ValueError(f"obs: expected 'image' or 'state', got {obs!r}")
         self.field = obs
         self.dataset = open_dataset(self.path)  # validate early: a bad dataset fails before any run folder exists
+        if obs == "state" and (self.dataset.state.ndim != 2 or self.dataset.state.shape[1] == 0):
+            raise DatasetError(f"{self.path / 'state.npy'}: field 'state' has shape {self.dataset.state.shape}, so "
+                               "this dataset has no state observations for task.obs=state; valid here: task.obs=image")
         self.train_episodes, self.val_episodes = split_episodes(self.dataset.num_episodes, val_fraction, seed)
         self.action_stats = action_statistics(self.dataset, self.train_episodes) if normalize_actions else None
         self.state_stats = field_statistics(self.dataset, self.train_episodes, "state") if obs == "state" else None

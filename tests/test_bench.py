@@ -1,0 +1,44 @@
+"""crl.bench: the speed grid's cells, its argument errors, and one timed step end to end on the smoke networks."""
+
+import json
+
+import pytest
+
+from crl.bench import main
+from crl.bench.speed import grid
+from crl.config import ConfigError
+
+
+def test_speed_grids():
+    full = grid("full")
+    assert len(full) == 8 and set(full) == {(n, b, p) for n in ("default", "paper") for b in (256, 2048)
+                                            for p in (48, 128)}
+    assert set(grid("cpu")) == set(full) - {("paper", 2048, 128)}  # the cell that needs more than 24 GiB
+    assert grid("small") == [("default", 256, 48), ("paper", 256, 48)]
+    with pytest.raises(ConfigError, match="bench.grid: expected full, cpu or small"):
+        grid("huge")
+
+
+@pytest.mark.parametrize("args, message", [(["suite=fastest"], "suite: unknown suite 'fastest'"),
+                                           (["bench.steps=many"], "bench.steps: expected an integer"),
+                                           (["bench.steps="], "bench.steps: expected bench.steps=<value>")])
+def test_bad_arguments_exit_2_with_one_line(args, message, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_one_configuration_prints_and_writes_its_timings(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["experiment=smoke", "bench.steps=2", "bench.warmup=1", f"bench.out={out}"]) == 0
+    printed = capsys.readouterr().out
+    assert "full loop" in printed and "bare eager reference" in printed and "machine: matmul" in printed
+    result = json.loads(out.read_text())["result"]
+    assert result["full_ms"] > 0 and result["reference_ms"] > 0 and 0 <= result["outside_share"] < 1
+
+
+def test_out_of_range_counts_and_a_missing_latency_file_are_one_line_errors(tmp_path, capsys):
+    assert main(["bench.steps=0"]) == 2
+    assert capsys.readouterr().err.strip() == "error: bench.steps: expected an integer >= 1, got 0"
+    assert main([f"latency={tmp_path / 'none.onnx'}"]) == 2
+    assert "is not a file (expected a .ckpt, .pt or .onnx policy)" in capsys.readouterr().err
