@@ -42,6 +42,26 @@ def holds_a_run(run_dir: Path) -> bool:
     return (run_dir / "eval.json").exists() or any((run_dir / "checkpoints").glob("*.ckpt"))
 
 
+def check_checkpoint_file(path: Path) -> None:
+    """A checkpoint to resume from must be whole: torch writes a zip archive, whose CRCs show truncation or corruption
+    (a kill during a write, a full disk) without unpickling anything. The error names the file and offers the
+    folder's other checkpoints, newest first."""
+    import zipfile
+
+    if not path.is_file():
+        raise ConfigError(f"ckpt_path: {path} is not a file")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+        problem = f"member {bad} fails its CRC check" if bad else None
+    except (zipfile.BadZipFile, OSError) as exc:
+        problem = str(exc)
+    if problem:
+        others = sorted((p for p in path.parent.glob("*.ckpt") if p != path), key=lambda p: -p.stat().st_mtime)
+        offer = f"; other checkpoints there, newest first: {', '.join(p.name for p in others)}" if others else ""
+        raise ConfigError(f"ckpt_path: {path} is truncated or corrupt ({problem}){offer}")
+
+
 def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
     """The run folder. One that holds a run is only reused to resume from a checkpoint; one that holds no
     checkpoint (a run stopped before its first, a folder of notes) is reused, its files kept. Process 0 prepares
@@ -52,8 +72,8 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
     if holds_a_run(run_dir) and not cfg.ckpt_path:
         raise ConfigError(f"run_dir: {run_dir} already holds a run (a checkpoint or eval.json); choose a new run_dir "
                           "or resume with ckpt_path=")
-    if cfg.ckpt_path and not Path(cfg.ckpt_path).expanduser().is_file():
-        raise ConfigError(f"ckpt_path: {cfg.ckpt_path} is not a file")
+    if cfg.ckpt_path:
+        check_checkpoint_file(Path(cfg.ckpt_path).expanduser())
     run_dir.mkdir(parents=True, exist_ok=True)
     config_file = run_dir / "config.yaml"
     if config_file.exists():  # resuming: keep the original, record what this leg ran with beside it

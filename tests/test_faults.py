@@ -1,0 +1,58 @@
+"""Faults that lose nothing: a process killed with SIGKILL (no handler runs) in the middle of writing, then the same
+command again, gives exactly what an uninterrupted run gives, and nothing half-written ever appears under the
+final name."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from crl.data.format import open_dataset
+
+COLLECT = [sys.executable, "-m", "tasks.collect", "task=reach", "episodes=60", "workers=1", "seed=3"]
+ENV = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+
+
+def _kill_once_writing(cmd, tmp_pattern, parent, timeout=120):
+    process = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + timeout
+    while time.time() < deadline and process.poll() is None:
+        if any(f.stat().st_size > 0 for f in parent.glob(tmp_pattern)):
+            break
+        time.sleep(0.05)
+    assert process.poll() is None, "finished before it could be killed: make the job larger"
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+
+
+def test_collection_killed_while_writing_then_rerun_equals_an_uninterrupted_collection(tmp_path):
+    killed, clean = tmp_path / "killed", tmp_path / "clean"
+    _kill_once_writing([*COLLECT, f"out={killed}"], ".killed.tmp-*/image.npy", tmp_path)
+    assert not killed.exists()  # the half-written dataset lives only in its temporary folder
+    assert subprocess.run([*COLLECT, f"out={killed}"], env=ENV, capture_output=True).returncode == 0
+    assert subprocess.run([*COLLECT, f"out={clean}"], env=ENV, capture_output=True).returncode == 0
+    a, b = open_dataset(killed), open_dataset(clean)
+    for field in ("image", "state", "action", "episode_bounds"):
+        assert np.array_equal(getattr(a, field), getattr(b, field)), field
+
+
+def test_resuming_from_a_truncated_checkpoint_names_it_and_offers_the_others(tmp_path, capsys):
+    from crl.train import main
+
+    run = tmp_path / "run"
+    assert main(["experiment=smoke", "eval.every=0", "eval.num_goals=1", "eval.videos=0", "eval.random_baseline=false",
+                 "logger=none", "trainer.progress_bar=false", f"run_dir={run}",
+                 f"data.cache_dir={tmp_path / 'cache'}"]) == 0
+    last = run / "checkpoints" / "last.ckpt"
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 2])  # what a kill during the write, or a full disk, leaves
+    before = sorted(p.name for p in run.rglob("*"))
+    assert main(["experiment=smoke", f"run_dir={run}", f"ckpt_path={last}",
+                 f"data.cache_dir={tmp_path / 'cache'}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"ckpt_path: {last} is truncated or corrupt" in err[0]
+    assert "other checkpoints there, newest first: best-step" in err[0]
+    assert sorted(p.name for p in run.rglob("*")) == before  # nothing written
