@@ -83,12 +83,15 @@ def open_dataset(path: str | os.PathLike) -> EpisodeDataset:
         meta = json.loads(meta_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DatasetError(f"{meta_path}: not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{meta_path}: expected a JSON object at the top level, got {type(meta).__name__}")
     if meta.get("format") != FORMAT_NAME:
         raise DatasetError(f"{meta_path}: field 'format' is {meta.get('format')!r}, expected {FORMAT_NAME!r}")
     if meta.get("schema_version") != SCHEMA_VERSION:
         raise DatasetError(
             f"{meta_path}: field 'schema_version' is {meta.get('schema_version')!r}, this code reads {SCHEMA_VERSION}"
         )
+    _check_meta_fields(meta_path, meta)
     arrays = {name: _load_array(path, name, meta) for name in (*FRAME_FIELDS, "episode_bounds")}
     bounds = arrays["episode_bounds"]
     num_frames = arrays["image"].shape[0]
@@ -109,7 +112,34 @@ def open_dataset(path: str | os.PathLike) -> EpisodeDataset:
             f"{path / 'image.npy'}: field 'image' is {arrays['image'].shape[1:3]} pixels, "
             f"meta.json says image_size={[h, w]}"
         )
+    space = meta["action_space"]
+    for bound in ("low", "high"):
+        if len(space[bound]) != arrays["action"].shape[1]:
+            raise DatasetError(f"{meta_path}: field 'action_space.{bound}' has {len(space[bound])} values, "
+                               f"action.npy has {arrays['action'].shape[1]} dimensions")
     return EpisodeDataset(path=path, meta=meta, **arrays)
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _check_meta_fields(meta_path: Path, meta: dict) -> None:
+    """The fields of meta.json this code reads, with their types: a wrong one is named, not met as a crash later."""
+    size = meta.get("image_size")
+    if not (isinstance(size, list) and len(size) == 2 and all(_is_int(v) and v > 0 for v in size)):
+        raise DatasetError(f"{meta_path}: field 'image_size' is {size!r}, expected [height, width] in pixels")
+    fields = meta.get("fields", {})
+    if not isinstance(fields, dict) or not all(
+            isinstance(v, dict) and isinstance(v.get("shape", []), list) and all(_is_int(d) for d in v.get("shape", []))
+            for v in fields.values()):
+        raise DatasetError(f"{meta_path}: field 'fields' is {fields!r}, expected {{name: {{\"shape\": [ints]}}}}")
+    space = meta.get("action_space")
+    if not (isinstance(space, dict) and all(
+            isinstance(space.get(b), list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                   for v in space[b]) for b in ("low", "high"))):
+        raise DatasetError(f"{meta_path}: field 'action_space' is {space!r}, expected {{\"low\": [numbers], "
+                           "\"high\": [numbers]}")
 
 
 def _load_array(folder: Path, name: str, meta: dict) -> np.ndarray:

@@ -1,0 +1,205 @@
+"""Fuzzing the readers of untrusted bytes: Bridge pickles (through the restricted unpickler), the robot server's
+replies, dataset `meta.json` files and raw Bridge trajectory folders. Each case is a valid input with random byte
+edits (flips, truncation, insertion); every case must end in a correct read or the reader's one documented error,
+never another exception or a hang (hypothesis' deadline). The default tier runs a short campaign; the slow tier
+(`tox -e slow`) a long one. Figures in docs/reliability.md."""
+
+from __future__ import annotations
+
+import collections
+import json
+import pickle
+import shutil
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from crl.data.format import DatasetError, open_dataset
+from real_eval import safe_pickle
+from real_eval.bridge import TrajectoryError, read_raw
+from real_eval.widowx_remote import decode, encode
+
+OUTCOMES: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+SHORT, LONG = 150, 3000
+
+
+@st.composite
+def edited(draw, data: bytes) -> bytes:
+    """`data` with up to 8 random edits: overwrite a byte, delete a span, insert bytes, or truncate."""
+    out = bytearray(data)
+    for _ in range(draw(st.integers(1, 8))):
+        kind = draw(st.sampled_from(["flip", "delete", "insert", "truncate"]))
+        if not out:
+            break
+        i = draw(st.integers(0, len(out) - 1))
+        if kind == "flip":
+            out[i] = draw(st.integers(0, 255))
+        elif kind == "delete":
+            del out[i:i + draw(st.integers(1, 16))]
+        elif kind == "insert":
+            out[i:i] = draw(st.binary(min_size=1, max_size=16))
+        else:
+            del out[i:]
+    return bytes(out)
+
+
+JSON_VALUES = st.recursive(st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True) |
+                           st.text(max_size=8), lambda inner: st.lists(inner, max_size=4) |
+                           st.dictionaries(st.text(max_size=6), inner, max_size=3), max_leaves=8)
+PICKLED_VALUES = st.one_of(st.none(), st.integers(), st.text(max_size=8), st.lists(st.floats(), max_size=6),
+                           st.builds(lambda shape, dtype: np.zeros(shape, dtype),
+                                     st.lists(st.integers(0, 9), max_size=3).map(tuple),
+                                     st.sampled_from([np.float32, np.float64, np.int64, np.uint8, np.bool_])))
+
+
+@st.composite
+def replaced_field(draw, container: dict, values) -> dict:
+    """`container` (a dict, possibly nested in lists) with one field deleted or given another value."""
+    out = json.loads(json.dumps(container)) if values is JSON_VALUES else dict(container)
+    key = draw(st.sampled_from(sorted(out)))
+    if draw(st.booleans()):
+        del out[key]
+    else:
+        out[key] = draw(values)
+    return out
+
+
+def _obs_dict() -> dict:
+    rng = np.random.default_rng(0)
+    return {"full_state": rng.normal(size=(4, 7)), "qpos": rng.normal(size=(4, 6)), "time_stamp": [0.0, 0.2, 0.4, 0.6],
+            "eef_transform": [np.eye(4)] * 4, "desired_state": rng.normal(size=(4, 7))}
+
+
+def _reply() -> dict:
+    return {"image": np.zeros((3 * 8 * 8,), np.float32), "state": np.zeros(7), "status": "ok", "env_obs": {"x": 1}}
+
+
+PICKLE = pickle.dumps(_obs_dict(), protocol=4)
+REPLY = encode(_reply())
+
+
+def _campaign(examples: int):
+    return settings(max_examples=examples, deadline=2000, derandomize=True,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
+                                           HealthCheck.data_too_large])
+
+
+def _pickle_case(data: bytes) -> None:
+    try:
+        safe_pickle.loads(data, "obs_dict.pkl")
+        OUTCOMES["restricted unpickler"]["read"] += 1
+    except safe_pickle.UnsafePickleError:
+        OUTCOMES["restricted unpickler"]["refused (unsafe global)"] += 1
+    except pickle.UnpicklingError as exc:
+        assert str(exc).startswith("obs_dict.pkl")
+        OUTCOMES["restricted unpickler"]["one error"] += 1
+
+
+def _reply_case(data: bytes) -> None:
+    try:
+        decode(data, "reply to obs")
+        OUTCOMES["robot replies"]["read"] += 1
+    except pickle.UnpicklingError as exc:
+        assert str(exc).startswith("reply to obs")
+        OUTCOMES["robot replies"]["one error"] += 1
+
+
+@pytest.fixture(scope="module")
+def dataset_and_folder(tmp_path_factory, reach_dataset):
+    """A dataset folder whose arrays link to the session's reach dataset: each case rewrites only meta.json."""
+    copy = tmp_path_factory.mktemp("fuzz") / "ds"
+    copy.mkdir()
+    for f in reach_dataset.iterdir():
+        if f.name != "meta.json":
+            (copy / f.name).symlink_to(f)
+    return reach_dataset, copy
+
+
+def _meta_case(text: bytes, copy) -> None:
+    (copy / "meta.json").write_bytes(text)
+    try:
+        open_dataset(copy)
+        OUTCOMES["dataset meta.json"]["read"] += 1
+    except DatasetError as exc:
+        assert str(copy) in str(exc)
+        OUTCOMES["dataset meta.json"]["one error"] += 1
+
+
+@pytest.fixture(scope="module")
+def raw_trajectory(tmp_path_factory):
+    from real_eval.synth import synth
+
+    return next((synth(tmp_path_factory.mktemp("raw") / "raw", episodes=1, steps=3, image_size=32)).rglob(
+        "obs_dict.pkl")).parent
+
+
+def _raw_case(data: bytes, name: str, folder, root) -> None:
+    copy = root / "traj"
+    if copy.exists():
+        shutil.rmtree(copy)
+    shutil.copytree(folder, copy)
+    (copy / name).write_bytes(data)
+    try:
+        read_raw(copy, image_size=32)
+        OUTCOMES["Bridge raw trajectory"]["read"] += 1
+    except TrajectoryError as exc:
+        assert str(copy) in str(exc)
+        OUTCOMES["Bridge raw trajectory"]["one error"] += 1
+
+
+def _tests(examples: int, mark=None):
+    """The four campaigns at one size."""
+
+    @_campaign(examples)
+    @given(data=edited(PICKLE))
+    def pickles(data):
+        _pickle_case(data)
+
+    @_campaign(examples)
+    @given(data=edited(REPLY))
+    def replies(data):
+        _reply_case(data)
+
+    @_campaign(examples // 3)
+    @given(data=st.data())
+    def meta_files(dataset_and_folder, data):
+        reach_dataset, copy = dataset_and_folder
+        original = (reach_dataset / "meta.json").read_bytes()
+        _meta_case(data.draw(edited(original)), copy)
+
+    @_campaign(examples // 3)
+    @given(data=st.data(), name=st.sampled_from(["obs_dict.pkl", "policy_out.pkl"]))
+    def raw_folders(raw_trajectory, tmp_path_factory, data, name):
+        original = (raw_trajectory / name).read_bytes()
+        _raw_case(data.draw(edited(original)), name, raw_trajectory, tmp_path_factory.getbasetemp())
+
+    @_campaign(examples // 3)
+    @given(data=st.data())
+    def meta_fields(dataset_and_folder, data):
+        reach_dataset, copy = dataset_and_folder
+        meta = json.loads((reach_dataset / "meta.json").read_text())
+        _meta_case(json.dumps(data.draw(replaced_field(meta, JSON_VALUES))).encode(), copy)
+
+    @_campaign(examples // 3)
+    @given(data=st.data())
+    def raw_fields(raw_trajectory, tmp_path_factory, data):
+        obs = safe_pickle.load(raw_trajectory / "obs_dict.pkl")
+        mutated = pickle.dumps(data.draw(replaced_field(obs, PICKLED_VALUES)))
+        _raw_case(mutated, "obs_dict.pkl", raw_trajectory, tmp_path_factory.getbasetemp())
+
+    tests = (pickles, replies, meta_files, raw_folders, meta_fields, raw_fields)
+    return tuple(mark(t) for t in tests) if mark else tests
+
+
+(test_fuzz_pickles, test_fuzz_robot_replies, test_fuzz_meta_json, test_fuzz_raw_trajectories,
+ test_fuzz_meta_fields, test_fuzz_raw_fields) = _tests(SHORT)
+(test_campaign_pickles, test_campaign_robot_replies, test_campaign_meta_json, test_campaign_raw_trajectories,
+ test_campaign_meta_fields, test_campaign_raw_fields) = _tests(LONG, pytest.mark.slow)
+
+
+def test_report_outcomes(capsys):
+    """Runs last in this module: prints the outcome counts of the campaigns that ran (docs/reliability.md)."""
+    with capsys.disabled():
+        print("\nfuzz outcomes:", json.dumps({k: dict(v) for k, v in OUTCOMES.items()}))
