@@ -37,6 +37,11 @@ class GoalEvaluation(L.Callback):
             env.close()
         self._envs = None
 
+    def on_exception(self, trainer, pl_module, exception) -> None:
+        # Ctrl-C or SIGTERM: release the renderers now, while EGL is still initialised; left to the garbage
+        # collector at exit they print "Exception ignored ... EGL_NOT_INITIALIZED" tracebacks
+        self.teardown(trainer, pl_module, "fit")
+
     def _policy(self, module) -> Policy:
         return Policy.from_module(module, sample=True, seed=self.cfg.eval.seed)  # evaluate() sets the mode
 
