@@ -61,7 +61,7 @@ class Arg:
 
 @dataclass(frozen=True)
 class Tool:
-    prog: str  # "python -m real_eval.synth"
+    prog: str  # "python -m <package>.<tool>"
     summary: str
     args: dict[str, Arg]
 

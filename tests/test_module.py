@@ -468,6 +468,9 @@ def test_a_module_for_data_takes_its_shapes_bounds_and_statistics_from_the_datam
                                                 "goal": torch.zeros(1, 4), "action": torch.tensor([[2.5, 3.5]])}
                                                )["action"], torch.tensor([[1.0, 1.0]]))
     torch.testing.assert_close(m.critic.encoder.mean, torch.tensor([1.0, 2.0, 3.0, 4.0]))
+    # the statistics travel in the hyperparameters, so a module rebuilt from a checkpoint standardises alike
+    assert (m.hparams.action_stats, m.hparams.state_stats) == (data.action_stats, data.state_stats)
+    torch.testing.assert_close(StableCRL(**m.hparams).action_std, m.action_std)
 
 
 def test_hparams_rebuild_the_same_module():

@@ -222,3 +222,14 @@ def test_a_sampled_action_keeps_the_means_dtype_and_device():
     mean = torch.zeros(4, 3, dtype=torch.bfloat16)
     sample = GaussianActor.sample(actor, mean, torch.Generator().manual_seed(0))
     assert sample.dtype == torch.bfloat16 and sample.device == mean.device
+
+
+def test_hidden_init_schemes_torch_default_and_an_unknown_one():
+    from crl.networks import hidden_init_
+
+    torch.manual_seed(0)
+    layer = hidden_init_(nn.Linear(64, 32), "torch")  # PyTorch's default: kaiming-uniform weights, bias nonzero
+    assert layer.weight.abs().max() <= 1 / math.sqrt(64) and layer.bias.abs().max() > 0
+    with pytest.raises(ValueError, match=r"^hidden layer init: expected 'xavier_relu', 'torch' or a number, "
+                                         r"got 'bogus'$"):
+        hidden_init_(nn.Linear(4, 4), "bogus")
