@@ -72,7 +72,10 @@ def _actions(policy_out, file: Path) -> np.ndarray:
     rows = []
     for t, entry in enumerate(policy_out):
         value = entry.get("actions") if isinstance(entry, dict) else entry
-        row = np.asarray(value, dtype=np.float64).reshape(-1) if value is not None else np.zeros(0)
+        try:
+            row = np.asarray(value, dtype=np.float64).reshape(-1) if value is not None else np.zeros(0)
+        except (ValueError, TypeError) as exc:
+            raise TrajectoryError(f"{file}: step {t}: the action is not numeric ({exc})") from exc
         if row.shape != (7,):
             raise TrajectoryError(f"{file}: step {t}: expected a 7-D action, got shape {row.shape}")
         rows.append(row)
@@ -95,7 +98,10 @@ def read_raw(folder: str | Path, image_size: int = 128, latency_shift: bool | No
         raise TrajectoryError(str(exc)) from exc
     if not isinstance(obs, dict) or "full_state" not in obs:
         raise TrajectoryError(f"{folder / 'obs_dict.pkl'}: expected a dict with 'full_state'")
-    states = np.asarray(obs["full_state"], np.float64)
+    try:
+        states = np.asarray(obs["full_state"], np.float64)
+    except (ValueError, TypeError) as exc:  # e.g. a string or ragged lists where numbers belong
+        raise TrajectoryError(f"{folder / 'obs_dict.pkl'}: full_state is not numeric ({exc})") from exc
     if states.ndim != 2 or states.shape[1] != 7:
         raise TrajectoryError(f"{folder / 'obs_dict.pkl'}: full_state has shape {states.shape}, expected (T+1, 7)")
     actions = _actions(policy_out, folder / "policy_out.pkl")

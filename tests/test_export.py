@@ -142,7 +142,7 @@ def test_export_cli_refuses_to_overwrite_and_bad_arguments(checkpoint, tmp_path,
     assert export_main([f"ckpt={checkpoint}", "format=tflite", f"out={tmp_path / 'x'}"]) == 2
     assert "format: expected one of torchscript, onnx" in capsys.readouterr().err
     assert export_main([f"ckpt={checkpoint}", "formt=onnx"]) == 2
-    assert "unknown argument 'formt=onnx'" in capsys.readouterr().err
+    assert "formt: unknown key" in capsys.readouterr().err
 
 
 def test_evaluate_accepts_exported_artifacts(checkpoint, tmp_path):
