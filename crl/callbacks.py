@@ -9,7 +9,7 @@ import lightning as L
 from lightning.pytorch.callbacks import RichProgressBar
 from omegaconf import DictConfig
 
-from crl.evaluate import evaluate, make_eval_envs, write_report
+from crl.evaluate import evaluate, make_eval_envs, video_path, write_report
 from crl.loggers import log_videos
 from crl.policy import Policy
 
@@ -70,7 +70,7 @@ class GoalEvaluation(L.Callback):
             return
         report = self._evaluate(pl_module)
         self._log(trainer, report)
-        gifs = [self.run_dir / "videos" / f"goal_{k:02d}.gif" for k in report.get("_videos", {})]
+        gifs = [video_path(self.run_dir, k) for k in report.get("_videos", {})]
         write_report(report, self.run_dir, step=trainer.global_step)  # writes those GIFs
         log_videos(trainer.loggers, gifs, trainer.global_step)
 

@@ -231,6 +231,11 @@ def _value(x: Any) -> Any:
     return getattr(x, "value", x)
 
 
+def video_path(out_dir: Path, goal: int) -> Path:
+    """Where `write_report` puts the rollout GIF of evaluation goal `goal`."""
+    return out_dir / "videos" / f"goal_{goal:02d}.gif"
+
+
 def write_report(report: dict[str, Any], out_dir: Path, step: int | None = None) -> Path:
     """eval.json and one GIF per recorded goal (observation | goal, upscaled 4x)."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -239,12 +244,11 @@ def write_report(report: dict[str, Any], out_dir: Path, step: int | None = None)
         report = {"step": step, **report}
     path = out_dir / "eval.json"
     path.write_text(json.dumps(report, indent=2))
-    video_dir = out_dir / "videos"
-    video_dir.mkdir(exist_ok=True)
+    (out_dir / "videos").mkdir(exist_ok=True)
     for k, frames in videos.items():
         big = frames.repeat(4, axis=1).repeat(4, axis=2)
         # imageio's pillow plugin reads `duration` in milliseconds: 200 ms a frame, the tasks' 5 Hz control rate
-        imageio.mimsave(video_dir / f"goal_{k:02d}.gif", list(big), duration=200, loop=0)
+        imageio.mimsave(video_path(out_dir, k), list(big), duration=200, loop=0)
     return path
 
 
