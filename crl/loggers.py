@@ -36,6 +36,23 @@ class RunCSVLogger(CSVLogger):
         return self._experiment
 
 
+def quiet_lightning() -> None:
+    """Lightning's console noise that says nothing true about our runs, silenced (crl.train and crl.bench)."""
+    import logging
+    import warnings
+
+    # RunCSVLogger appends to an existing metrics.csv on resume; Lightning's warning says it would delete it
+    warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
+    warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*")
+    # ResumableInterrupt is an OnExceptionCheckpoint, with which Lightning reads ckpt_path=None as "last" and then
+    # warns twice that there is none: a fresh run is exactly what ckpt_path=None asks for
+    warnings.filterwarnings("ignore", message=r"`\.fit\(ckpt_path=None\)` was called without a model")
+    warnings.filterwarnings("ignore", message=r"\.fit\(ckpt_path=\"last\"\) is set, but there is no last checkpoint")
+    # the accelerator banners and a product advert: the run prints its own device line
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
+
+
 def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
     from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 

@@ -7,7 +7,6 @@ trains, evaluates and prints where the results are. `--help` lists the groups, o
 from __future__ import annotations
 
 import datetime as _dt
-import logging
 import os
 import sys
 import time
@@ -82,21 +81,6 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
     config_file.write_text(to_yaml(cfg))
     os.environ[RUN_DIR_ENV] = str(run_dir)
     return run_dir
-
-
-def quiet_lightning() -> None:
-    import warnings
-
-    # RunCSVLogger appends to an existing metrics.csv on resume; Lightning's warning says it would delete it
-    warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
-    warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
-    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*")
-    # ResumableInterrupt is an OnExceptionCheckpoint, with which Lightning reads ckpt_path=None as "last" and then
-    # warns twice that there is none: a fresh run is exactly what ckpt_path=None asks for
-    warnings.filterwarnings("ignore", message=r"`\.fit\(ckpt_path=None\)` was called without a model")
-    warnings.filterwarnings("ignore", message=r"\.fit\(ckpt_path=\"last\"\) is set, but there is no last checkpoint")
-    # the accelerator banners and a product advert: the run prints its own device line
-    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
 
 
 class ResumableInterrupt:
@@ -198,6 +182,7 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     import lightning as L
 
     from crl.data.datamodule import GoalDataModule
+    from crl.loggers import quiet_lightning
     from crl.module import StableCRL
     from crl.perf import apply_thread_settings
     from crl.plots import learning_curve

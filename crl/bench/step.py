@@ -44,9 +44,9 @@ def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, f
     import lightning as L
 
     from crl.data.datamodule import GoalDataModule
+    from crl.loggers import quiet_lightning
     from crl.module import StableCRL
     from crl.perf import apply_thread_settings
-    from crl.train import quiet_lightning
 
     quiet_lightning()
 
