@@ -19,9 +19,11 @@ def test_speed_grids():
         grid("huge")
 
 
-@pytest.mark.parametrize("args, message", [(["suite=fastest"], "suite: unknown suite 'fastest'"),
-                                           (["bench.steps=many"], "bench.steps: expected an integer"),
-                                           (["bench.steps="], "bench.steps: expected bench.steps=<value>")])
+@pytest.mark.parametrize("args, message", [
+    (["suite=fastest"], "suite: expected one of step, speed, pieces, precision, got 'fastest'"),
+    (["bench.steps=many"], "bench.steps: expected an integer"),
+    (["bench.steps="], "bench.steps: expected bench.steps=<value>"),
+])
 def test_bad_arguments_exit_2_with_one_line(args, message, capsys):
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
@@ -39,6 +41,6 @@ def test_one_configuration_prints_and_writes_its_timings(tmp_path, capsys):
 
 def test_out_of_range_counts_and_a_missing_latency_file_are_one_line_errors(tmp_path, capsys):
     assert main(["bench.steps=0"]) == 2
-    assert capsys.readouterr().err.strip() == "error: bench.steps: expected an integer >= 1, got 0"
+    assert capsys.readouterr().err.strip() == "error: bench.steps: expected int >= 1, got 0"
     assert main([f"latency={tmp_path / 'none.onnx'}"]) == 2
     assert "is not a file (expected a .ckpt, .pt or .onnx policy)" in capsys.readouterr().err

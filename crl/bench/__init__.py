@@ -19,32 +19,33 @@ import json
 import sys
 from pathlib import Path
 
-BENCH_KEYS = {"bench.steps": int, "bench.warmup": int, "bench.action_dim": int, "bench.repeats": int,
-              "bench.out": str, "bench.grid": str}
-BENCH_MIN = {"bench.steps": 1, "bench.warmup": 0, "bench.action_dim": 1, "bench.repeats": 1}
 SUITES = ("step", "speed", "pieces", "precision")
 
 
-def _split(argv: list[str]) -> tuple[dict, list[str]]:
-    from crl.config import ConfigError
+def _bench_args() -> dict:
+    """The benchmark's own keys, typed and ranged like every tool's (crl.cli); the rest are crl.train overrides."""
+    from crl.cli import Arg
 
-    own, rest = {}, []
+    return {"suite": Arg(str, "step", choices=SUITES), "latency": Arg(Path, None),
+            "bench.steps": Arg(int, None, min=1), "bench.warmup": Arg(int, 5, min=0),
+            "bench.action_dim": Arg(int, 5, min=1), "bench.repeats": Arg(int, 500, min=1),
+            "bench.out": Arg(Path, None), "bench.grid": Arg(str, "full")}
+
+
+def _split(argv: list[str]) -> tuple[dict, list[str]]:
+    """(the benchmark's own keys with their defaults, crl.train's overrides)."""
+    from crl.cli import UsageError
+
+    spec, given, rest = _bench_args(), {}, []
     for arg in argv:
         key, sep, value = arg.partition("=")
-        if key in BENCH_KEYS or key in ("suite", "latency"):
-            if not sep or not value:
-                raise ConfigError(f"{key}: expected {key}=<value>")
-            try:
-                own[key] = BENCH_KEYS.get(key, str)(value)
-            except ValueError as exc:
-                raise ConfigError(f"{key}: expected an integer, got {value!r}") from exc
-            if key in BENCH_MIN and own[key] < BENCH_MIN[key]:
-                raise ConfigError(f"{key}: expected an integer >= {BENCH_MIN[key]}, got {value}")
-        else:
+        if key not in spec:
             rest.append(arg)
-    if own.get("suite", "step") not in SUITES:
-        raise ConfigError(f"suite: unknown suite '{own['suite']}'; choose one of: {', '.join(SUITES)}")
-    return own, rest
+        elif not sep or not value:
+            raise UsageError(f"{key}: expected {key}=<value>")
+        else:
+            given[key] = spec[key].convert(key, value)
+    return {k: given.get(k, a.default) for k, a in spec.items()}, rest
 
 
 def machine_speed() -> dict[str, float]:
@@ -82,6 +83,7 @@ def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from crl.cli import UsageError
     from crl.config import ConfigError, load_config
 
     argv = sys.argv[1:] if argv is None else argv
@@ -90,23 +92,22 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         own, rest = _split(argv)
-        if "latency" in own and not Path(own["latency"]).expanduser().is_file():
-            raise ConfigError(f"latency: {own['latency']} is not a file (expected a .ckpt, .pt or .onnx policy)")
-        if "latency" in own:
+        if own["latency"]:
+            if not own["latency"].is_file():
+                raise ConfigError(f"latency: {own['latency']} is not a file (expected a .ckpt, .pt or .onnx policy)")
             from crl.bench.step import latency
 
-            result = latency(own["latency"], own.get("bench.repeats", 500))
+            result = latency(str(own["latency"]), own["bench.repeats"])
             print(f"{own['latency']}: batch-1 select_action median {result['median_ms']:.3f} ms, p90 "
                   f"{result['p90_ms']:.3f} ms (mean {result['mean_ms']:.3f} ms, {result['repeats']} calls, "
                   f"{result['threads']} torch threads)")
             return 0
-        suite = own.get("suite", "step")
-        steps, warmup = own.get("bench.steps", 20), own.get("bench.warmup", 5)
-        action_dim = own.get("bench.action_dim", 5)
+        suite, warmup, action_dim = own["suite"], own["bench.warmup"], own["bench.action_dim"]
+        steps = own["bench.steps"] or 20
         if suite == "speed":
             from crl.bench.speed import run_speed_suite
 
-            result = run_speed_suite(rest, steps, warmup, action_dim, own.get("bench.grid", "full"))
+            result = run_speed_suite(rest, steps, warmup, action_dim, own["bench.grid"])
         elif suite == "pieces":
             from crl.bench.speed import run_pieces_suite
 
@@ -116,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             if suite == "precision":
                 from crl.bench.precision import run
 
-                result = run(cfg, steps=own.get("bench.steps", 50))
+                result = run(cfg, steps=own["bench.steps"] or 50)
             else:
                 result = run_step(cfg, steps, warmup, action_dim)
                 a, d = cfg.algo, cfg.data
@@ -126,12 +127,12 @@ def main(argv: list[str] | None = None) -> int:
                       f"({d.batch_size / result['full_ms'] * 1000:.0f} transitions/s, "
                       f"{100 * result['outside_share']:.1f}% outside the step); bare eager reference "
                       f"{result['reference_ms']:.1f} ms/step")
-    except ConfigError as exc:
+    except (ConfigError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     speed = machine_speed()
     print(f"machine: matmul 2048^2 fp32 {speed['matmul_fp32_gflops']:.0f} GFLOP/s, bf16 "
           f"{speed['matmul_bf16_gflops']:.0f} GFLOP/s")
-    if own.get("bench.out"):
-        Path(own["bench.out"]).write_text(json.dumps({"result": result, "machine": speed}, indent=1, default=str))
+    if own["bench.out"]:
+        own["bench.out"].write_text(json.dumps({"result": result, "machine": speed}, indent=1, default=str))
     return 0
