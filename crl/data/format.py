@@ -106,7 +106,7 @@ def open_dataset(path: str | os.PathLike) -> EpisodeDataset:
         raise DatasetError(
             f"{path / 'image.npy'}: field 'image' has shape {arrays['image'].shape}, expected (N, H, W, 3)"
         )
-    h, w = meta.get("image_size", [None, None])
+    h, w = meta["image_size"]  # checked by _check_meta_fields
     if tuple(arrays["image"].shape[1:3]) != (h, w):
         raise DatasetError(
             f"{path / 'image.npy'}: field 'image' is {arrays['image'].shape[1:3]} pixels, "
@@ -124,20 +124,22 @@ def _is_int(x: Any) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
+def _is_number_list(x: Any) -> bool:
+    return isinstance(x, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in x)
+
+
 def _check_meta_fields(meta_path: Path, meta: dict) -> None:
     """The fields of meta.json this code reads, with their types: a wrong one is named, not met as a crash later."""
     size = meta.get("image_size")
     if not (isinstance(size, list) and len(size) == 2 and all(_is_int(v) and v > 0 for v in size)):
         raise DatasetError(f"{meta_path}: field 'image_size' is {size!r}, expected [height, width] in pixels")
     fields = meta.get("fields", {})
-    if not isinstance(fields, dict) or not all(
-            isinstance(v, dict) and isinstance(v.get("shape", []), list) and all(_is_int(d) for d in v.get("shape", []))
-            for v in fields.values()):
+    shapes = [v.get("shape", []) if isinstance(v, dict) else None for v in fields.values()] \
+        if isinstance(fields, dict) else [None]
+    if not all(isinstance(shape, list) and all(_is_int(d) for d in shape) for shape in shapes):
         raise DatasetError(f"{meta_path}: field 'fields' is {fields!r}, expected {{name: {{\"shape\": [ints]}}}}")
     space = meta.get("action_space")
-    if not (isinstance(space, dict) and all(
-            isinstance(space.get(b), list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                   for v in space[b]) for b in ("low", "high"))):
+    if not (isinstance(space, dict) and _is_number_list(space.get("low")) and _is_number_list(space.get("high"))):
         raise DatasetError(f"{meta_path}: field 'action_space' is {space!r}, expected {{\"low\": [numbers], "
                            "\"high\": [numbers]}")
 
@@ -152,7 +154,7 @@ def _load_array(folder: Path, name: str, meta: dict) -> np.ndarray:
         raise DatasetError(f"{file}: field '{name}' cannot be read ({exc}); the file is truncated or corrupt") from exc
     if array.dtype != DTYPES[name]:
         raise DatasetError(f"{file}: field '{name}' has dtype {array.dtype}, expected {np.dtype(DTYPES[name])}")
-    expected = meta.get("fields", {}).get(name, {}).get("shape")
+    expected = meta.get("fields", {}).get(name, {}).get("shape")  # types checked by _check_meta_fields
     if expected is not None and list(array.shape) != list(expected):
         raise DatasetError(f"{file}: field '{name}' has shape {list(array.shape)}, meta.json says {expected}")
     if name in ("state", "action") and array.ndim != 2:
