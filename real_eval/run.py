@@ -110,42 +110,36 @@ def run_episode(robot: Robot, policy, goal: np.ndarray, steps: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(CLI.help())
-        return 0
-    try:
-        args = CLI.parse(argv)
+    def run(args: dict) -> int:
         from crl.policy import load_policy
 
         policy = load_policy(args["ckpt"], sample=False)
         size = args["image_size"] or policy.image_size[0]
         goal = load_goal(args["goal_image"], size)
         steps = args["steps"]
-        safety = SafetyLimits(args["max_translation"], args["max_rotation"], max_steps=steps)
-        robot = make_robot(args, safety, size)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    out = args["out"] or Path(f"runs/robot-{args['adapter']}-{time.strftime('%Y%m%d-%H%M%S')}")
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        with robot:
-            record = run_episode(robot, policy, goal, min(steps, robot.safety.max_steps))
-    except SafetyStop as exc:  # connecting failed (handshake, init) or the first reset did not come back
-        print(f"error: {exc}", file=sys.stderr)
-        return 3
-    frames = record.pop("frames")
-    iio.imwrite(out / "episode.gif", np.stack([np.concatenate([f, goal], 1) for f in frames]), duration=200, loop=0)
-    proposed, sent = np.array(record["proposed"]), np.array(record["sent"])
-    record["clipped_steps"] = int(np.sum(np.any(np.abs(proposed - sent) > 1e-9, axis=1))) if len(sent) else 0
-    if isinstance(robot, ReplayRobot) and len(sent):
-        recorded = robot.traj.actions[:len(sent)]
-        record["action_mae_vs_recorded"] = np.abs(sent - recorded).mean(0).round(5).tolist()
-    (out / "episode.json").write_text(json.dumps(record, indent=1))
-    print(f"{out}: {len(sent)} steps sent ({record['clipped_steps']} clipped for safety)"
-          + (f"; stopped by {record['stopped_by']}" if record["stopped_by"] else ""))
-    return 130 if record["stopped_by"] == "Ctrl-C" else 0
+        robot = make_robot(args, SafetyLimits(args["max_translation"], args["max_rotation"], max_steps=steps), size)
+        out = args["out"] or Path(f"runs/robot-{args['adapter']}-{time.strftime('%Y%m%d-%H%M%S')}")
+        out.mkdir(parents=True, exist_ok=True)
+        try:
+            with robot:
+                record = run_episode(robot, policy, goal, min(steps, robot.safety.max_steps))
+        except SafetyStop as exc:  # connecting failed (handshake, init) or the first reset did not come back
+            print(f"error: {exc}", file=sys.stderr)
+            return 3
+        frames = record.pop("frames")
+        iio.imwrite(out / "episode.gif", np.stack([np.concatenate([f, goal], 1) for f in frames]), duration=200,
+                    loop=0)
+        proposed, sent = np.array(record["proposed"]), np.array(record["sent"])
+        record["clipped_steps"] = int(np.sum(np.any(np.abs(proposed - sent) > 1e-9, axis=1))) if len(sent) else 0
+        if isinstance(robot, ReplayRobot) and len(sent):
+            recorded = robot.traj.actions[:len(sent)]
+            record["action_mae_vs_recorded"] = np.abs(sent - recorded).mean(0).round(5).tolist()
+        (out / "episode.json").write_text(json.dumps(record, indent=1))
+        print(f"{out}: {len(sent)} steps sent ({record['clipped_steps']} clipped for safety)"
+              + (f"; stopped by {record['stopped_by']}" if record["stopped_by"] else ""))
+        return 130 if record["stopped_by"] == "Ctrl-C" else 0
+
+    return CLI.main(argv, run, errors=(ValueError, FileNotFoundError))
 
 
 if __name__ == "__main__":
