@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from crl.cli import Arg, Tool
 from crl.data.format import DatasetWriter
 
 EnvFactory = Callable[[], Any]
@@ -137,21 +138,18 @@ def collect_dataset(out: str | Path, *, task: str, env_factory: EnvFactory, poli
 
 
 # ------------------------------------------------------------------------------------------------------ CLI
-def _cli():
-    from crl.cli import Arg, Tool
-
-    return Tool("python -m tasks.collect", "Collect a task's offline dataset with its scripted data policies, into "
-                "the cache folder training uses (or out=). Atomic: an interrupted collection leaves nothing behind.", {
-        "task": Arg(str, help="a task name, or all: the mixed tabletop dataset the five tabletop tasks share"),
-        "transitions": Arg(int, None, min=1, help="collect until this many transitions (default: the task's)"),
-        "episodes": Arg(int, None, min=1, help="collect this many episodes instead"),
-        "out": Arg(Path, None, help="the dataset folder (default: the cache folder training looks in)"),
-        "workers": Arg(int, None, min=1, help="collection processes (default: the task's)"),
-        "image_size": Arg(int, None, min=8, help="square image size (default: the task's)"),
-        "seed": Arg(int, None, help="collection seed (default: the task's)"),
-        "overwrite": Arg(bool, False, help="replace an existing dataset"),
-        "resume": Arg(bool, False, help="keep an existing dataset collected with the same settings"),
-    })
+CLI = Tool("python -m tasks.collect", "Collect a task's offline dataset with its scripted data policies, into "
+           "the cache folder training uses (or out=). Atomic: an interrupted collection leaves nothing behind.", {
+    "task": Arg(str, help="a task name, or all: the mixed tabletop dataset the five tabletop tasks share"),
+    "transitions": Arg(int, None, min=1, help="collect until this many transitions (default: the task's)"),
+    "episodes": Arg(int, None, min=1, help="collect this many episodes instead"),
+    "out": Arg(Path, None, help="the dataset folder (default: the cache folder training looks in)"),
+    "workers": Arg(int, None, min=1, help="collection processes (default: the task's)"),
+    "image_size": Arg(int, None, min=8, help="square image size (default: the task's)"),
+    "seed": Arg(int, None, help="collection seed (default: the task's)"),
+    "overwrite": Arg(bool, False, help="replace an existing dataset"),
+    "resume": Arg(bool, False, help="keep an existing dataset collected with the same settings"),
+})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -198,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
               f"in {time.perf_counter() - start:.0f} s")
         return 0
 
-    return _cli().main(argv, run, errors=(ValueError, ConfigError, DatasetError, FileExistsError))
+    return CLI.main(argv, run, errors=(ValueError, ConfigError, DatasetError, FileExistsError))
 
 
 if __name__ == "__main__":
