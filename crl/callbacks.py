@@ -22,7 +22,7 @@ class GoalEvaluation(L.Callback):
     def __init__(self, cfg: DictConfig, run_dir: Path):
         self.cfg, self.run_dir = cfg, run_dir
         self._envs: list | None = None  # made at the first evaluation, reused until training ends
-        self._started = time.time()
+        self._started: float | None = None  # set when fit starts: eval/minutes counts from there
 
     def on_fit_start(self, trainer, pl_module) -> None:
         self._started = time.time()
