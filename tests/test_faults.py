@@ -39,19 +39,16 @@ def test_collection_killed_while_writing_then_rerun_equals_an_uninterrupted_coll
         assert np.array_equal(getattr(a, field), getattr(b, field)), field
 
 
-def test_resuming_from_a_truncated_checkpoint_names_it_and_offers_the_others(tmp_path, capsys):
+def test_resuming_from_a_truncated_checkpoint_names_it_and_offers_the_others(smoke_args, tmp_path, capsys):
     from crl.train import main
 
-    run = tmp_path / "run"
-    assert main(["experiment=smoke", "eval.every=0", "eval.num_goals=1", "eval.videos=0", "eval.random_baseline=false",
-                 "logger=none", "trainer.progress_bar=false", f"run_dir={run}",
-                 f"data.cache_dir={tmp_path / 'cache'}"]) == 0
+    assert main([*smoke_args, "eval.num_goals=1", "eval.videos=0", "eval.random_baseline=false"]) == 0
+    run = tmp_path / "run"  # smoke_args' run_dir
     last = run / "checkpoints" / "last.ckpt"
     data = last.read_bytes()
     last.write_bytes(data[: len(data) // 2])  # what a kill during the write, or a full disk, leaves
     before = sorted(p.name for p in run.rglob("*"))
-    assert main(["experiment=smoke", f"run_dir={run}", f"ckpt_path={last}",
-                 f"data.cache_dir={tmp_path / 'cache'}"]) == 2
+    assert main([*smoke_args, f"ckpt_path={last}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"ckpt_path: {last} is truncated or corrupt" in err[0]
     assert "other checkpoints there, newest first: best-step" in err[0]
