@@ -32,3 +32,17 @@ def test_tasks_never_import_real_eval():
     for path in Path(tasks.__file__).parent.rglob("*.py"):
         text = path.read_text()
         assert "import real_eval" not in text and "from real_eval" not in text, path
+
+
+def test_every_package_directory_is_installed():
+    """pyproject lists the packages by hand (conf/ is installed as crl.conf), so a new subpackage must be added
+    there: a missing one works in an editable install and fails in a real one (`tox`, `pip install .`)."""
+    from pathlib import Path
+
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {str(p.parent.relative_to(root)).replace("/", ".") for top in ("crl", "tasks", "real_eval")
+             for p in (root / top).rglob("__init__.py")}
+    assert found <= listed, sorted(found - listed)
