@@ -6,6 +6,7 @@ import csv
 import os
 from pathlib import Path
 
+from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import CSVLogger
 from lightning.pytorch.loggers.csv_logs import ExperimentWriter
 from omegaconf import DictConfig
@@ -34,6 +35,51 @@ class RunCSVLogger(CSVLogger):
             self._fs.makedirs(self.root_dir, exist_ok=True)
             self._experiment = _AppendingWriter(log_dir=self.log_dir)
         return self._experiment
+
+
+class FlushMetricsAtCheckpoints(Callback):
+    """Before each checkpoint, write the buffered metrics rows and record in the checkpoint how many rows metrics.csv
+    then holds: the rows a run resumed from it keeps (`roll_back_metrics`)."""
+
+    def on_save_checkpoint(self, trainer, pl_module, checkpoint) -> None:
+        for logger in trainer.loggers:
+            if isinstance(logger, RunCSVLogger):
+                logger.save()
+                checkpoint[METRICS_ROWS_KEY] = _count_rows(Path(logger.experiment.metrics_file_path))
+
+
+METRICS_ROWS_KEY = "metrics_csv_rows"
+
+
+def _count_rows(metrics_csv: Path) -> int:
+    if not metrics_csv.is_file():
+        return 0
+    with open(metrics_csv, newline="") as f:
+        return max(sum(1 for _ in csv.reader(f)) - 1, 0)
+
+
+def roll_back_metrics(metrics_csv: Path, rows_kept: int) -> Path | None:
+    """A run resumed from a checkpoint logs every later step again. The rows written after that checkpoint (by a run
+    killed later) move to `metrics.rolled-back-<time>.csv`, kept, not deleted, so that metrics.csv reads as an
+    uninterrupted run's: the checkpoint recorded how many rows came before it. Returns that file, or None."""
+    import datetime
+
+    if not metrics_csv.is_file():
+        return None
+    with open(metrics_csv, newline="") as f:
+        reader = csv.DictReader(f)
+        header, rows = reader.fieldnames or [], list(reader)
+    if len(rows) <= rows_kept:
+        return None
+    moved = metrics_csv.with_name(f"metrics.rolled-back-{datetime.datetime.now():%Y%m%d-%H%M%S}.csv")
+    for path, kept in ((moved, rows[rows_kept:]), (metrics_csv, rows[:rows_kept])):
+        tmp = path.with_name(f".tmp-{path.name}")
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=header)
+            writer.writeheader()
+            writer.writerows(kept)
+        os.replace(tmp, path)
+    return moved
 
 
 def quiet_lightning() -> None:

@@ -11,12 +11,14 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from omegaconf import DictConfig
 
 from crl.config import ConfigError, help_text, load_config, to_yaml
 
 RUN_DIR_ENV = "CRL_RUN_DIR"  # set by process 0 for the processes Lightning starts for the other devices
+RESUME_ENV = "CRL_RESUME_CKPT"  # likewise, the checkpoint process 0 resumes from
 
 
 def _is_launched_rank() -> bool:
@@ -58,18 +60,80 @@ def check_checkpoint_file(path: Path) -> None:
         raise ConfigError(f"ckpt_path: {path} is truncated or corrupt ({problem}){offer}")
 
 
+def newest_checkpoint(ckpt_dir: Path) -> Path | None:
+    """The checkpoint a run continues from: the newer of `interrupted.ckpt` (Ctrl-C, SIGTERM) and `last.ckpt`
+    (written at every validation and at the end). Checkpoints are written atomically (crl.checkpoint_io), so the
+    newest is whole unless something outside the project damaged it; then the error names it."""
+    found = [p for p in (ckpt_dir / "interrupted.ckpt", ckpt_dir / "last.ckpt") if p.is_file()]
+    return max(found, key=lambda p: p.stat().st_mtime_ns) if found else None
+
+
+def recorded_config(run_dir: Path) -> Path | None:
+    """The settings a run folder's newest leg ran with: `config.yaml`, or the newest `config.resume-*.yaml`."""
+    legs = sorted(run_dir.glob("config.resume-*.yaml"))
+    return legs[-1] if legs else (run_dir / "config.yaml" if (run_dir / "config.yaml").is_file() else None)
+
+
+def _settings(config_yaml: str) -> dict[str, Any]:
+    """The flattened dotted keys of a config, without those that name where a run lives or resumes from."""
+    from omegaconf import OmegaConf
+
+    flat: dict[str, Any] = {}
+
+    def walk(node: Any, prefix: str) -> None:
+        if isinstance(node, dict) and node:
+            for key, value in node.items():
+                walk(value, f"{prefix}{key}.")
+        else:
+            flat[prefix[:-1]] = node
+
+    walk(OmegaConf.to_container(OmegaConf.create(config_yaml), resolve=True), "")
+    return {k: v for k, v in flat.items() if k not in ("run_dir", "ckpt_path")}
+
+
+def checkpoint_of_the_same_run(cfg: DictConfig, run_dir: Path) -> Path:
+    """Running a command again continues its run: a folder holding the checkpoints of a run with these very settings
+    (a run killed by `kill -9`, a power cut or a queue's time limit) resumes from its newest checkpoint, and since
+    resume is exact the result equals an uninterrupted run's. A finished run, or one with other settings, is
+    refused: its results are never mixed with another run's."""
+    if (run_dir / "eval.json").exists():
+        raise ConfigError(f"run_dir: {run_dir} holds a finished run (eval.json); choose a new run_dir")
+    newest = newest_checkpoint(run_dir / "checkpoints")
+    recorded = recorded_config(run_dir)
+    if newest is None or recorded is None:
+        raise ConfigError(f"run_dir: {run_dir} holds checkpoints, but not the config.yaml and last.ckpt (or "
+                          "interrupted.ckpt) of a run; choose a new run_dir, or resume one of them with ckpt_path=")
+    there, here = _settings(recorded.read_text()), _settings(to_yaml(cfg))
+    differ = sorted(k for k in there.keys() | here.keys() if there.get(k) != here.get(k))
+    if differ:
+        shown = "; ".join(f"{k}: {there.get(k)!r} there, {here.get(k)!r} here" for k in differ[:4])
+        more = f" (and {len(differ) - 4} more)" if len(differ) > 4 else ""
+        raise ConfigError(f"run_dir: {run_dir} holds a run with other settings ({shown}{more}); choose a new "
+                          f"run_dir, or continue that run with these settings by ckpt_path={newest}")
+    return newest
+
+
 def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
-    """The run folder. One that holds a run is only reused to resume from a checkpoint; one that holds no
-    checkpoint (a run stopped before its first, a folder of notes) is reused, its files kept. Process 0 prepares
-    it; the other processes of a multi-device run join it."""
+    """The run folder. One that holds a run is only reused to resume from a checkpoint (given by ckpt_path=, or the
+    newest of the same run: `checkpoint_of_the_same_run`); one that holds no checkpoint (a run stopped before its
+    first, a folder of notes) is reused, its files kept. Process 0 prepares it; the other processes of a
+    multi-device run join it."""
     run_dir = run_dir or resolve_run_dir(cfg)
     if _is_launched_rank():
+        cfg.ckpt_path = cfg.ckpt_path or os.environ.get(RESUME_ENV) or None
         return run_dir
     if holds_a_run(run_dir) and not cfg.ckpt_path:
-        raise ConfigError(f"run_dir: {run_dir} already holds a run (a checkpoint or eval.json); choose a new run_dir "
-                          "or resume with ckpt_path=")
+        from crl.checkpoint_io import TMP_PREFIX
+
+        cfg.ckpt_path = str(checkpoint_of_the_same_run(cfg, run_dir))
+        for partial in (run_dir / "checkpoints").glob(f"{TMP_PREFIX}*"):  # writes a kill cut short
+            partial.unlink()
+        print(f"resuming the run in {run_dir} from {cfg.ckpt_path}", flush=True)
     if cfg.ckpt_path:
         check_checkpoint_file(Path(cfg.ckpt_path).expanduser())
+        os.environ[RESUME_ENV] = str(cfg.ckpt_path)
+    else:  # not one inherited from an earlier run of this process
+        os.environ.pop(RESUME_ENV, None)
     run_dir.mkdir(parents=True, exist_ok=True)
     config_file = run_dir / "config.yaml"
     if config_file.exists():  # resuming: keep the original, record what this leg ran with beside it
@@ -110,15 +174,18 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
     from crl.algorithms import module_class
     from crl.callbacks import GoalEvaluation, StepProgressBar
     from crl.checkpoint_io import AtomicCheckpointIO
-    from crl.loggers import make_loggers
+    from crl.loggers import FlushMetricsAtCheckpoints, make_loggers
 
     ckpt_dir = run_dir / "checkpoints"
     callbacks = [
         ModelCheckpoint(dirpath=ckpt_dir, filename="best-step{step}", mode="min", save_top_k=1,
-                        monitor=module_class(cfg.algo.method).checkpoint_monitor, save_last=True,
-                        auto_insert_metric_name=False),
+                        monitor=module_class(cfg.algo.method).checkpoint_monitor, auto_insert_metric_name=False),
+        # last.ckpt at every validation, what a killed run resumes from. (ModelCheckpoint's own save_last writes it
+        # only when the monitored metric improved, so a kill could lose all training since the best step.)
+        ModelCheckpoint(dirpath=ckpt_dir, filename="last", save_top_k=1, monitor=None, enable_version_counter=False),
         GoalEvaluation(cfg, run_dir),
         ResumableInterrupt.make(ckpt_dir, run_dir, argv),
+        FlushMetricsAtCheckpoints(),
     ]
     if cfg.trainer.progress_bar:
         callbacks.append(StepProgressBar())
@@ -184,7 +251,7 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     from crl.algorithms import module_class
     from crl.callbacks import GoalEvaluation
     from crl.data.datamodule import GoalDataModule
-    from crl.loggers import quiet_lightning
+    from crl.loggers import METRICS_ROWS_KEY, quiet_lightning, roll_back_metrics
     from crl.perf import apply_thread_settings
     from crl.plots import learning_curve
     from crl.tasks import check_task, ensure_dataset
@@ -204,6 +271,12 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     print(f"run folder: {run_dir}\ndevice: {device} x {trainer.num_devices}, precision {trainer.precision}", flush=True)
     if trainer.is_global_zero:
         record_provenance(run_dir, argv)
+        if cfg.ckpt_path:
+            import torch
+
+            ckpt = torch.load(cfg.ckpt_path, map_location="cpu", mmap=True, weights_only=True)
+            if METRICS_ROWS_KEY in ckpt:
+                roll_back_metrics(run_dir / "metrics.csv", ckpt[METRICS_ROWS_KEY])
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = module_class(cfg.algo.method).for_data(cfg, datamodule)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)

@@ -2,13 +2,16 @@
 command again, gives exactly what an uninterrupted run gives, and nothing half-written ever appears under the
 final name."""
 
+import csv
 import os
+import random
 import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
+import pytest
 
 from crl.data.format import open_dataset
 
@@ -105,3 +108,67 @@ def test_a_conversion_killed_while_writing_then_rerun_equals_an_uninterrupted_on
     assert synth.returncode == 0, synth.stderr[-2000:]
     _killed_then_rerun_equals_uninterrupted([sys.executable, "-m", "real_eval.convert", f"src={src}", "image_size=64"],
                                             tmp_path)
+
+
+def _train(smoke_args, run, max_steps):
+    # Checkpoints of some 100 MB (wide MLPs and their Adam moments), so that a kill can land inside a write.
+    return [sys.executable, "-m", "crl.train",
+            *[a for a in smoke_args if not a.startswith(("run_dir=", "logger="))], f"run_dir={run}", "logger=none",
+            "algo.mlp_width=1024", "algo.mlp_depth=2", f"trainer.max_steps={max_steps}", "trainer.val_every=6",
+            "trainer.log_every=2", "eval.num_goals=2", "eval.videos=0", "eval.random_baseline=false"]
+
+
+@pytest.mark.parametrize("when", ["during a checkpoint write", "between checkpoints"])
+def test_training_killed_then_the_same_command_again_equals_an_uninterrupted_run(smoke_args, tmp_path, when):
+    import json
+
+    import torch
+
+    killed, clean = tmp_path / "killed", tmp_path / "clean"
+    command = _train(smoke_args, killed, max_steps=60)
+    process = subprocess.Popen(command, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpts, deadline = killed / "checkpoints", time.time() + 300
+    writing = (lambda: any(_size(f) > 0 for f in ckpts.glob(".tmp-last.ckpt-*"))) if when.startswith("during") \
+        else (lambda: (ckpts / "last.ckpt").exists() and time.sleep(random.uniform(0.0, 1.0)) is None)
+    while process.poll() is None and time.time() < deadline and not ((ckpts / "last.ckpt").exists() and writing()):
+        time.sleep(0.001)
+    assert process.poll() is None, "finished before it could be killed: make the run longer"
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert not (killed / "eval.json").exists()
+    again = subprocess.run(command, env=ENV, capture_output=True, text=True)  # the very same command
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"resuming the run in {killed}" in again.stdout
+    assert subprocess.run(_train(smoke_args, clean, max_steps=60), env=ENV, capture_output=True).returncode == 0
+    a, b = (torch.load(run / "checkpoints" / "last.ckpt", weights_only=True) for run in (killed, clean))
+    assert a["global_step"] == b["global_step"] == 60
+    for key in b["state_dict"]:  # resume is exact: same batches, augmentation, noise and optimiser state
+        torch.testing.assert_close(a["state_dict"][key], b["state_dict"][key], rtol=0, atol=0, msg=key)
+    def rows(run):  # every column but the wall-clock one
+        with open(run / "metrics.csv", newline="") as f:
+            return [{k: v for k, v in r.items() if k != "eval/minutes"} for r in csv.DictReader(f)]
+
+    assert rows(killed) == rows(clean)
+    success = [json.loads((run / "eval.json").read_text())["success"] for run in (killed, clean)]
+    assert success[0] == success[1]
+    assert [p.name for p in ckpts.iterdir() if p.name.startswith(".tmp-")] == []  # the partial write was removed
+
+
+def test_the_same_command_on_a_finished_run_or_other_settings_is_refused_and_nothing_is_written(smoke_args, tmp_path,
+                                                                                              capsys):
+    from crl.train import main
+
+    args = [*smoke_args, "trainer.max_steps=4", "eval.num_goals=1", "eval.videos=0", "eval.random_baseline=false"]
+    assert main(args) == 0
+    run = tmp_path / "run"
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
+    assert main(args) == 2
+    assert f"run_dir: {run} holds a finished run (eval.json)" in capsys.readouterr().err
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
+    (run / "eval.json").rename(run / "eval.kept.json")
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
+    assert main([*args, "seed=5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds a run with other settings (seed: 0 there, 5 here)" in err[0]
+    assert f"ckpt_path={run / 'checkpoints' / 'last.ckpt'}" in err[0]
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 
 import pytest
 
@@ -54,8 +55,12 @@ def test_a_runs_command_has_preset_task_cell_seed_and_resumes_from_its_newest_ch
     (run.folder / "checkpoints").mkdir(parents=True)
     (run.folder / "checkpoints" / "last.ckpt").write_bytes(b"")
     assert command(run, "state", [])[-1] == f"ckpt_path={run.folder / 'checkpoints' / 'last.ckpt'}"
-    (run.folder / "checkpoints" / "interrupted.ckpt").write_bytes(b"")  # written after last.ckpt by a Ctrl-C
-    assert command(run, "state", [])[-1] == f"ckpt_path={run.folder / 'checkpoints' / 'interrupted.ckpt'}"
+    last, interrupted = run.folder / "checkpoints" / "last.ckpt", run.folder / "checkpoints" / "interrupted.ckpt"
+    interrupted.write_bytes(b"")  # a Ctrl-C after last.ckpt was written
+    os.utime(interrupted, ns=(last.stat().st_mtime_ns + 10**9,) * 2)
+    assert command(run, "state", [])[-1] == f"ckpt_path={interrupted}"
+    os.utime(last, ns=(interrupted.stat().st_mtime_ns + 10**9,) * 2)  # resumed from it, then validated again
+    assert command(run, "state", [])[-1] == f"ckpt_path={last}"
 
 
 def _finished(run: Run, success: float, close: float, open_: float, random: float, accuracy: list[float]):

@@ -4,7 +4,7 @@
 
 Each cell of a suite is a list of `crl.train` overrides; each (task, cell, seed) is one run in its own folder
 `<out>/<suite>/<task>/<cell>/seed<k>`, run as a subprocess one after another. A run whose folder holds `eval.json`
-is finished and skipped; one with a checkpoint resumes from it (`interrupted.ckpt`, else `last.ckpt`), so the same
+is finished and skipped; one with a checkpoint resumes from its newest (`interrupted.ckpt` or `last.ckpt`), so the same
 command continues a suite that was stopped. The aggregate (`results.csv`, `results.md`, figures) is rewritten after
 every run from whatever has finished.
 """
@@ -121,11 +121,10 @@ def command(run: Run, preset: str, extra: list[str]) -> list[str]:
     the checkpoint to resume from when the folder holds one."""
     args = [*PRESETS[preset], f"task={run.task}", *run.cell.overrides, f"seed={run.seed}", *extra,
             f"run_dir={run.folder}", "trainer.progress_bar=false"]
-    for name in ("interrupted.ckpt", "last.ckpt"):
-        ckpt = run.folder / "checkpoints" / name
-        if ckpt.is_file():
-            return [*args, f"ckpt_path={ckpt}"]
-    return args
+    from crl.train import newest_checkpoint
+
+    ckpt = newest_checkpoint(run.folder / "checkpoints")
+    return [*args, f"ckpt_path={ckpt}"] if ckpt else args
 
 
 def claim_folder(folder: Path, settings: dict, overwrite: bool, log=print) -> None:
