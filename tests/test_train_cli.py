@@ -69,7 +69,7 @@ def test_a_folder_holding_a_run_is_refused_and_one_without_a_checkpoint_is_reuse
     (run / "checkpoints").mkdir(parents=True)
     (run / "checkpoints" / "last.ckpt").write_bytes(b"a run's checkpoint")
     assert main(smoke_args) == 2
-    assert "already holds a run" in capsys.readouterr().err
+    assert "holds checkpoints, but not the config.yaml and last.ckpt" in capsys.readouterr().err
     assert (run / "checkpoints" / "last.ckpt").read_bytes() == b"a run's checkpoint"
     other = tmp_path / "notes"
     other.mkdir()
