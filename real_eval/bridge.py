@@ -217,3 +217,70 @@ def read_rlds(file: str | Path, image_size: int = 128, verify: bool = True) -> I
                              language[0].decode("utf-8", "replace") if isinstance(language, list) else "")
     except RecordError as exc:
         raise TrajectoryError(str(exc)) from exc
+
+
+# ---------------------------------------------------------------- BridgeData V2's own TFRecords (bridge_data_v2)
+TFRECORD_FIELDS = ("observations/images0", "observations/state", "next_observations/images0",
+                   "next_observations/state", "actions")
+
+
+def find_tfrecord(root: str | Path) -> list[Path]:
+    """The `out.tfrecord` files (`<scene>/<task>/<k>/train/out.tfrecord`, `.../val/...`) below `root`, sorted; a
+    file is taken as it is."""
+    root = Path(root)
+    return sorted(p for p in root.rglob("*.tfrecord") if p.is_file()) if root.is_dir() else [root]
+
+
+def read_tfrecord(file: str | Path, image_size: int = 128, verify: bool = True) -> Iterator[Trajectory]:
+    """Trajectories of one TFRecord file as BridgeData V2's `bridgedata_numpy_to_tfrecord.py` writes them (the
+    layout its JAX training code reads): one tf.train.Example per trajectory, each feature a one-element bytes list
+    holding a `tf.io.serialize_tensor` TensorProto: `observations/images0` uint8 (T, 128, 128, 3),
+    `observations/state` float32 (T, 7), the same under `next_observations/`, `actions` float32 (T, 7),
+    `terminals`, `truncates` and `language` (strings)."""
+    from real_eval.tfrecord import RecordError, parse_example, parse_tensor, read_records
+
+    file = Path(file)
+    try:
+        for i, record in enumerate(read_records(file, verify)):
+            name = f"{file}[{i}]"
+            try:
+                ex = parse_example(record)
+            except RecordError as exc:
+                raise TrajectoryError(f"{name}: not a tf.train.Example ({exc})") from exc
+            missing = [k for k in TFRECORD_FIELDS if k not in ex]
+            if missing:
+                hint = " (this looks like an RLDS shard: format=rlds)" if RLDS_IMAGE in ex else ""
+                raise TrajectoryError(f"{name}: no field {', '.join(repr(k) for k in missing)}{hint}")
+            tensors = {}
+            for key in (*TFRECORD_FIELDS, "language"):
+                value = ex.get(key)
+                if value is None:
+                    continue
+                if not isinstance(value, list) or len(value) != 1:
+                    raise TrajectoryError(f"{name}: field '{key}' is not one serialized tensor (a bytes list of one)")
+                try:
+                    tensors[key] = parse_tensor(value[0])
+                except RecordError as exc:
+                    raise TrajectoryError(f"{name}: field '{key}': {exc}") from exc
+            obs, nxt = tensors["observations/images0"], tensors["next_observations/images0"]
+            steps = len(tensors["actions"])
+            expected = {"observations/images0": (steps, None, None, 3), "next_observations/images0": (steps, None,
+                        None, 3), "observations/state": (steps, 7), "next_observations/state": (steps, 7),
+                        "actions": (steps, 7)}
+            for key, shape in expected.items():
+                got = tensors[key].shape
+                if len(got) != len(shape) or any(e is not None and g != e for g, e in zip(got, shape, strict=True)):
+                    shown = "x".join("S" if e is None else str(e) for e in shape)
+                    raise TrajectoryError(f"{name}: field '{key}' has shape {list(got)}; expected {shown} "
+                                          f"({steps} actions)")
+            if steps < 1 or obs.dtype != np.uint8 or nxt.dtype != np.uint8:
+                raise TrajectoryError(f"{name}: {steps} actions, images of dtype {obs.dtype}; expected >= 1 and uint8")
+            frames = np.concatenate([obs, nxt[-1:]])
+            states = np.concatenate([tensors["observations/state"], tensors["next_observations/state"][-1:]])
+            language = tensors.get("language", np.zeros(0, dtype=object)).reshape(-1)
+            text = language[0] if len(language) and isinstance(language[0], bytes) else b""
+            yield Trajectory(name, np.stack([resize(np.ascontiguousarray(f), image_size) for f in frames]),
+                             states.astype(np.float32), tensors["actions"].astype(np.float32),
+                             text.decode("utf-8", "replace"))
+    except RecordError as exc:
+        raise TrajectoryError(str(exc)) from exc

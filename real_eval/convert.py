@@ -1,7 +1,7 @@
 """Convert Bridge data into the project's dataset format (crl/data/format.py).
 
-    python -m real_eval.convert src=<dir> out=<path> [format=raw|numpy|rlds] [image_size=128] [latency_shift=auto]
-                                [overwrite=true]
+    python -m real_eval.convert src=<dir> out=<path> [format=raw|numpy|tfrecord|rlds] [image_size=128]
+                                [latency_shift=auto] [overwrite=true]
 
 A trajectory that cannot be read (corrupt JPEG, truncated or unsafe pickle, missing file, mismatched frame and
 action counts) is skipped and listed in the conversion report (`meta.json` -> `conversion`, and printed) instead of
@@ -29,9 +29,11 @@ from real_eval.bridge import (
     find_numpy,
     find_raw,
     find_rlds,
+    find_tfrecord,
     read_numpy,
     read_raw,
     read_rlds,
+    read_tfrecord,
 )
 
 ACTION_LOW = np.array([-0.05, -0.05, -0.05, -0.25, -0.25, -0.25, 0.0], np.float32)  # the robot's own clipping
@@ -41,7 +43,8 @@ CLI = Tool("python -m real_eval.convert", "Bridge data (raw folders, numpy expor
            "format; atomic, idempotent, with a report of what was skipped and why.", {
     "src": Arg(Path, help="the Bridge data folder"),
     "out": Arg(Path, help="the dataset folder to write"),
-    "format": Arg(str, "raw", choices=("raw", "numpy", "rlds"), help="the source layout"),
+    "format": Arg(str, "raw", choices=("raw", "numpy", "tfrecord", "rlds"),
+               help="the source layout: raw robot folders, numpy out.npy, BridgeData V2 out.tfrecord, RLDS shards"),
     "image_size": Arg(int, 128, min=8, help="square frame size of the output"),
     "latency_shift": Arg(str, "auto", choices=("auto", "true", "false"),
                          help="pair each action with the next frame (Bridge's recording latency); auto decides per "
@@ -64,13 +67,19 @@ def _source_files(src: Path, fmt: str) -> list[Path]:
         return find_numpy(src)
     if fmt == "rlds":
         return find_rlds(src)
+    if fmt == "tfrecord":
+        return find_tfrecord(src)
     return sorted(f for folder in find_raw(src) for f in folder.rglob("*") if f.is_file())
+
+
+READERS = {"numpy": (find_numpy, read_numpy), "tfrecord": (find_tfrecord, read_tfrecord),
+           "rlds": (find_rlds, read_rlds)}  # the layouts of files holding many trajectories
 
 
 def _trajectories(src: Path, fmt: str, image_size: int, shift: bool | None):
     """(name, Trajectory or the error that skipped it)."""
-    if fmt in ("numpy", "rlds"):  # files of many trajectories: a broken file skips its remaining ones
-        find, read = (find_numpy, read_numpy) if fmt == "numpy" else (find_rlds, read_rlds)
+    if fmt in READERS:  # files of many trajectories: a broken file skips its remaining ones
+        find, read = READERS[fmt]
         for file in find(src):
             try:
                 yield from ((t.name, t) for t in read(file, image_size))
@@ -88,9 +97,9 @@ def convert(src: str | Path, out: str | Path, fmt: str = "raw", image_size: int 
             latency_shift: bool | None = None, overwrite: bool = False, progress: bool = True) -> dict:
     """Convert; returns the conversion report (converted count, skipped trajectories with reasons)."""
     src, out = Path(src).expanduser().resolve(), Path(out).expanduser()
-    if fmt not in ("raw", "numpy", "rlds"):
-        raise ValueError(f"format: expected raw, numpy or rlds, got {fmt!r}")
-    if not src.is_dir() and not (fmt in ("numpy", "rlds") and src.is_file()):
+    if fmt != "raw" and fmt not in READERS:
+        raise ValueError(f"format: expected raw, {', '.join(READERS)}, got {fmt!r}")
+    if not src.is_dir() and not (fmt in READERS and src.is_file()):
         raise FileNotFoundError(f"src: {src} does not exist")
     files = _source_files(src, fmt)
     if not files:

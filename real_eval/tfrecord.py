@@ -169,6 +169,84 @@ def parse_example(record: bytes) -> dict[str, list[bytes] | np.ndarray]:
     return features
 
 
+# ------------------------------------------------------------------------------- TensorProto (serialize_tensor)
+# tensorflow/core/framework/types.proto: DataType -> numpy dtype (little endian, as tensor_content is written)
+_TF_DTYPES = {1: "<f4", 2: "<f8", 3: "<i4", 4: "u1", 5: "<i2", 6: "i1", 9: "<i8", 10: "?", 17: "<u2", 19: "<f2",
+              22: "<u4", 23: "<u8"}
+_DT_STRING = 7
+# TensorProto's repeated value fields (used when tensor_content is empty): field number -> how to read one field
+_VALUE_FIELDS = {5: "<f4", 6: "<f8", 7: "int", 10: "int", 11: "int", 13: "int", 16: "int", 17: "int"}
+
+
+def parse_tensor(buf: bytes) -> np.ndarray:
+    """A serialized `tensorflow.TensorProto` (what `tf.io.serialize_tensor` writes; tensorflow/core/framework/
+    tensor.proto: dtype = 1, tensor_shape = 2 {dim = 2 {size = 1}}, tensor_content = 4, the typed repeated *_val
+    fields, string_val = 8) as a numpy array; strings as an object array of bytes."""
+    dtype, shape, content, strings, values = None, [], None, [], []
+    for number, wire, value in _fields(buf):
+        if number == 1 and wire == 0:
+            dtype = value
+        elif number == 2 and wire == 2:
+            for n, w, dim in _fields(value):
+                if n == 2 and w == 2:
+                    shape.append(next((_signed64(v) for k, _, v in _fields(dim) if k == 1), 0))
+                elif n == 3 and w == 0 and value:
+                    raise RecordError("tensor of unknown rank")
+        elif number == 4 and wire == 2:
+            content = value
+        elif number == 8 and wire == 2:
+            strings.append(value)
+        elif number in _VALUE_FIELDS:
+            kind = _VALUE_FIELDS[number]
+            if kind != "int":
+                values.extend(np.frombuffer(value, kind).tolist())
+            elif wire == 0:
+                values.append(_signed64(value))
+            else:
+                pos = 0
+                while pos < len(value):
+                    x, pos = _varint(value, pos)
+                    values.append(_signed64(x))
+    if any(d < 0 for d in shape):
+        raise RecordError(f"tensor shape {shape} has an unknown dimension")
+    size = int(np.prod(shape)) if shape else 1
+    if dtype == _DT_STRING:
+        if len(strings) != size:
+            raise RecordError(f"string tensor of shape {shape} holds {len(strings)} strings")
+        out = np.empty(size, dtype=object)
+        out[:] = strings
+        return out.reshape(shape)
+    if dtype not in _TF_DTYPES:
+        raise RecordError(f"unsupported tensor dtype {dtype} (supported: DataType numbers "
+                          f"{sorted(_TF_DTYPES)} and {_DT_STRING}, strings)")
+    np_dtype = np.dtype(_TF_DTYPES[dtype])
+    if content is not None:
+        if len(content) != size * np_dtype.itemsize:
+            raise RecordError(f"tensor of shape {shape} and dtype {np_dtype} needs {size * np_dtype.itemsize} "
+                              f"bytes of content, has {len(content)}")
+        return np.frombuffer(content, np_dtype).reshape(shape)
+    if size and not values or len(values) > size:
+        raise RecordError(f"tensor of shape {shape} holds {len(values)} values")
+    # TensorFlow's rule for short value lists: the last value fills the rest (tensor_util.MakeNdarray)
+    filled = values + values[-1:] * (size - len(values)) if values else []
+    return np.asarray(filled, np_dtype).reshape(shape)
+
+
+def encode_tensor(array: np.ndarray | list[str]) -> bytes:
+    """A serialized TensorProto as `tf.io.serialize_tensor` writes it (tensor_content for numbers, string_val for
+    strings), for making test files."""
+    array = np.asarray(array)
+    dims = b"".join(_length_delimited(2, _key(1, 0) + _encode_varint(d)) for d in array.shape)
+    if array.dtype.kind in "USO":
+        number = _DT_STRING
+        body = b"".join(_length_delimited(8, s if isinstance(s, bytes) else str(s).encode())
+                        for s in array.ravel())
+    else:
+        number = next(k for k, v in _TF_DTYPES.items() if np.dtype(v) == array.dtype.newbyteorder("<"))
+        body = _length_delimited(4, np.ascontiguousarray(array, array.dtype.newbyteorder("<")).tobytes())
+    return _key(1, 0) + _encode_varint(number) + _length_delimited(2, dims) + body
+
+
 # ------------------------------------------------------------------------------------- writing (for tests)
 def _key(number: int, wire: int) -> bytes:
     return _encode_varint(number << 3 | wire)

@@ -1,5 +1,6 @@
-"""TFRecord framing, tf.train.Example decoding and Bridge V2 RLDS episodes, read without TensorFlow, on files the
-tests write by the published layouts (tensorflow record_writer.cc, example.proto / feature.proto, TFDS RLDS)."""
+"""TFRecord framing, tf.train.Example and TensorProto decoding, BridgeData V2's own TFRecords and Bridge V2 RLDS
+episodes, read without TensorFlow, on files the tests write by the published layouts (tensorflow record_writer.cc,
+example.proto / feature.proto / tensor.proto, bridge_data_v2's numpy-to-tfrecord converter, TFDS RLDS)."""
 
 from __future__ import annotations
 
@@ -10,13 +11,15 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from real_eval.bridge import TrajectoryError, read_rlds
+from real_eval.bridge import TrajectoryError, read_rlds, read_tfrecord
 from real_eval.tfrecord import (
     RecordError,
     crc32c,
     encode_example,
+    encode_tensor,
     masked_crc,
     parse_example,
+    parse_tensor,
     read_records,
     write_records,
 )
@@ -125,3 +128,91 @@ def test_rlds_shards_convert_into_a_dataset_and_a_broken_shard_is_reported(tmp_p
     assert ds.num_episodes == 2 and ds.image.shape == (10, 16, 16, 3)
     again = convert(src, tmp_path / "out", fmt="rlds", image_size=16, progress=False)
     assert again.get("unchanged")  # idempotent: the same source and settings are not converted twice
+
+
+def test_a_tensor_proto_decodes_from_its_wire_bytes_worked_out_by_hand():
+    # tf.io.serialize_tensor(tf.constant([1, 2])): dtype (1) = DT_INT32 (3); tensor_shape (2) {dim (2) {size (1):
+    # 2}}; tensor_content (4) = two little-endian int32
+    wire = b"\x08\x03" + b"\x12\x04\x12\x02\x08\x02" + b"\x22\x08" + struct.pack("<2i", 1, 2)
+    assert parse_tensor(wire).tolist() == [1, 2] and parse_tensor(wire).dtype == np.int32
+    assert encode_tensor(np.array([1, 2], np.int32)) == wire
+    # values in the typed repeated field instead of tensor_content: float_val (5), packed; a short list is
+    # filled with its last value, as TensorFlow reads it
+    floats = b"\x08\x01" + b"\x12\x04\x12\x02\x08\x03" + b"\x2a\x08" + struct.pack("<2f", 0.5, 2.0)
+    assert parse_tensor(floats).tolist() == [0.5, 2.0, 2.0]
+    strings = parse_tensor(encode_tensor(np.array(["open the drawer", ""])))
+    assert strings.tolist() == [b"open the drawer", b""]
+    for array in (np.arange(24, dtype=np.uint8).reshape(2, 3, 4), np.eye(3, dtype=np.float32), np.array([True])):
+        np.testing.assert_array_equal(parse_tensor(encode_tensor(array)), array)
+
+
+@pytest.mark.parametrize("wire, message", [
+    (b"\x08\x03\x12\x04\x12\x02\x08\x02\x22\x04\x01\x00\x00\x00", r"needs 8 bytes of content, has 4"),
+    (b"\x08\x63\x12\x00", r"unsupported tensor dtype 99"),
+    (b"\x08\x07\x12\x04\x12\x02\x08\x02\x42\x01a", r"string tensor of shape \[2\] holds 1 strings"),
+])
+def test_a_damaged_tensor_proto_is_one_error_saying_what_is_wrong(wire, message):
+    with pytest.raises(RecordError, match=message):
+        parse_tensor(wire)
+
+
+def _bridge_v2_trajectory(steps: int, seed: int = 0, size: int = 32) -> dict:
+    """One Example as bridge_data_v2's `bridgedata_numpy_to_tfrecord.py` writes it: each feature one serialized
+    tensor."""
+    rng = np.random.default_rng(seed)
+    frames = rng.integers(0, 255, size=(steps + 1, size, size, 3), dtype=np.uint8)
+    states = rng.normal(size=(steps + 1, 7)).astype(np.float32)
+    truncates = np.zeros(steps, bool)
+    truncates[-1] = True
+    tensors = {"observations/images0": frames[:-1], "observations/state": states[:-1],
+               "next_observations/images0": frames[1:], "next_observations/state": states[1:],
+               "language": np.array(["put the corn in the pot"]),
+               "actions": rng.normal(size=(steps, 7)).astype(np.float32),
+               "terminals": np.zeros(steps, bool), "truncates": truncates}
+    return {key: [encode_tensor(value)] for key, value in tensors.items()}, frames, states, tensors["actions"]
+
+
+def test_a_bridge_v2_tfrecord_reads_as_trajectories_of_t_plus_one_frames_and_t_actions(tmp_path):
+    path = tmp_path / "train" / "out.tfrecord"
+    path.parent.mkdir()
+    (first, frames, states, actions), (second, *_) = _bridge_v2_trajectory(5, 0), _bridge_v2_trajectory(3, 1)
+    write_records(path, [encode_example(first), encode_example(second)])
+    trajectories = list(read_tfrecord(path, image_size=32))
+    assert [len(t.images) for t in trajectories] == [6, 4] and [len(t.actions) for t in trajectories] == [5, 3]
+    np.testing.assert_array_equal(trajectories[0].images, frames)  # the last frame is the last next observation
+    np.testing.assert_array_equal(trajectories[0].states, states)
+    np.testing.assert_array_equal(trajectories[0].actions, actions)
+    assert trajectories[0].language == "put the corn in the pot"
+    assert list(read_tfrecord(path, image_size=16))[0].images.shape == (6, 16, 16, 3)
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda e: e.pop("actions"), r"\[0\]: no field 'actions'"),
+    (lambda e: e.update({"observations/state": [encode_tensor(np.zeros((4, 7), np.float32))]}),
+     r"field 'observations/state' has shape \[4, 7\]; expected 5x7 \(5 actions\)"),
+    (lambda e: e.update({"actions": [b"\x08\x01\x12\x00\x22\x03abc"]}), r"field 'actions': tensor of shape \[\]"),
+    (lambda e: e.update({"actions": e["actions"] * 2}), r"field 'actions' is not one serialized tensor"),
+    (lambda e: e.update({"steps/observation/image_0": [b""]}) or e.pop("observations/images0"),
+     r"no field 'observations/images0' \(this looks like an RLDS shard: format=rlds\)"),
+])
+def test_a_damaged_bridge_v2_trajectory_is_one_error_naming_the_record_and_field(tmp_path, damage, message):
+    path = tmp_path / "out.tfrecord"
+    example = _bridge_v2_trajectory(5)[0]
+    damage(example)
+    write_records(path, [encode_example(example)])
+    with pytest.raises(TrajectoryError, match=message):
+        list(read_tfrecord(path))
+
+
+def test_bridge_v2_tfrecords_convert_into_a_dataset(tmp_path):
+    from crl.data.format import open_dataset
+    from real_eval.convert import main
+
+    src = tmp_path / "bridgedata_tfrecord" / "toykitchen2" / "set_table" / "00"
+    for split, seed in (("train", 0), ("val", 1)):
+        (src / split).mkdir(parents=True)
+        write_records(src / split / "out.tfrecord", [encode_example(_bridge_v2_trajectory(4, seed)[0])])
+    assert main([f"src={tmp_path / 'bridgedata_tfrecord'}", f"out={tmp_path / 'out'}", "format=tfrecord",
+                 "image_size=16"]) == 0
+    ds = open_dataset(tmp_path / "out")
+    assert ds.num_episodes == 2 and ds.image.shape == (10, 16, 16, 3)
