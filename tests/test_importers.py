@@ -216,13 +216,110 @@ def test_a_lerobot_dataset_imports_states_actions_and_embedded_frames_in_frame_o
     np.testing.assert_allclose(ds.meta["action_space"]["high"], every.max(0))
 
 
-def test_lerobot_states_alone_video_features_and_missing_ones(tmp_path, capsys):
+def _frame(episode: int, i: int) -> np.ndarray:
+    """A 16 x 16 frame whose brightness says which it is, in steps far apart enough to survive lossy coding."""
+    return np.full((16, 16, 3), 20 + 40 * episode + 12 * i, np.uint8)
+
+
+def _mp4(path, frames, fps=10):
+    import av
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=fps, options={"crf": "0"})
+        stream.width, stream.height, stream.pix_fmt = 16, 16, "yuv444p"
+        for frame in frames:
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")))
+        container.mux(stream.encode())
+
+
+def _lerobot_videos(root, version, lengths=(3, 5), fps=10):
+    """A LeRobot folder whose image feature is mp4 video: v2.1 (one file per episode, timestamps from 0) or v3.0
+    (the episodes concatenated into one file, each one's start in meta/episodes)."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    _lerobot(root, lengths, video=True)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    info.update(codebase_version=version, fps=fps, chunks_size=1000, video_path=(
+        "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4" if version == "v2.1" else
+        "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"))
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    for e in range(len(lengths)):  # the frames' timestamps, as LeRobot writes them: frame_index / fps
+        file = root / "data" / "chunk-000" / f"episode_{e:06d}.parquet"
+        table = pq.read_table(file)
+        pq.write_table(table.append_column("timestamp", pa.array(np.asarray(table["frame_index"]) / fps,
+                                                                 pa.float32())), file)
+    key = "observation.image"
+    if version == "v2.1":
+        for e, n in enumerate(lengths):
+            _mp4(root / "videos" / "chunk-000" / key / f"episode_{e:06d}.mp4", [_frame(e, i) for i in range(n)], fps)
+        return
+    _mp4(root / "videos" / key / "chunk-000" / "file-000.mp4",
+         [_frame(e, i) for e, n in enumerate(lengths) for i in range(n)], fps)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]) / fps
+    (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
+    zeros = [0] * len(lengths)  # every episode in chunk 0, file 0
+    pq.write_table(pa.table({"episode_index": list(range(len(lengths))), f"videos/{key}/chunk_index": zeros,
+                             f"videos/{key}/file_index": zeros, f"videos/{key}/from_timestamp": starts.tolist(),
+                             f"videos/{key}/to_timestamp": (starts + np.asarray(lengths) / fps).tolist()}),
+                   root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+
+
+@pytest.mark.parametrize("version", ["v2.1", "v3.0"])
+def test_a_lerobot_dataset_with_mp4_videos_imports_each_rows_frame(tmp_path, version):
+    from crl.data.importers.lerobot import import_lerobot
+
+    _lerobot_videos(tmp_path / "ds", version)
+    report = import_lerobot(tmp_path / "ds", tmp_path / "out", image="observation.image")
+    assert (report["episodes"], report["frames"]) == (2, 8)
+    ds = open_dataset(tmp_path / "out")
+    assert ds.image.shape == (8, 16, 16, 3)
+    expected = [int(_frame(e, i)[0, 0, 0]) for e, n in enumerate((3, 5)) for i in range(n)]
+    assert np.abs(ds.image[:, 8, 8, 0].astype(int) - expected).max() <= 2  # frame by frame, lossless up to colour
+    assert open_dataset(tmp_path / "out").meta["collection"]["tolerance_s"] == 1e-4
+
+
+def test_lerobot_video_problems_are_one_error_naming_the_file(tmp_path):
+    import json
+
+    import pyarrow.parquet as pq
+
     from crl.data.format import DatasetError
+    from crl.data.importers.lerobot import import_lerobot
+
+    _lerobot_videos(tmp_path / "ds", "v2.1")
+    video = tmp_path / "ds" / "videos" / "chunk-000" / "observation.image" / "episode_000001.mp4"
+    info_file = tmp_path / "ds" / "meta" / "info.json"
+    info = json.loads(info_file.read_text())
+    for file in (tmp_path / "ds" / "data" / "chunk-000").glob("*.parquet"):  # timestamps half a frame off
+        table = pq.read_table(file)
+        pq.write_table(table.set_column(table.schema.get_field_index("timestamp"), "timestamp",
+                                        [np.asarray(table["timestamp"]) + 0.05]), file)
+    with pytest.raises(DatasetError, match=r"episode_000000\.mp4: no frame within 0\.0001 s of 0\.\d50\d s \(nearest "
+                                           r"at 0\.\d00\d s\); raise tolerance_s="):
+        import_lerobot(tmp_path / "ds", tmp_path / "o", image="observation.image")
+    assert import_lerobot(tmp_path / "ds", tmp_path / "o", image="observation.image", tolerance_s=0.06)["frames"] == 8
+    video.write_bytes(b"not an mp4")
+    with pytest.raises(DatasetError, match=r"episode_000001\.mp4: not a decodable video"):
+        import_lerobot(tmp_path / "ds", tmp_path / "p", image="observation.image", tolerance_s=0.06)
+    video.unlink()
+    with pytest.raises(DatasetError, match=r"episode_000001\.mp4: video file missing"):
+        import_lerobot(tmp_path / "ds", tmp_path / "p", image="observation.image", tolerance_s=0.06)
+    del info["video_path"]
+    info_file.write_text(json.dumps(info))
+    with pytest.raises(DatasetError, match=r"info\.json: 'observation\.image' is a video feature but field "
+                                           r"'video_path' is missing"):
+        import_lerobot(tmp_path / "ds", tmp_path / "p", image="observation.image")
+    assert not (tmp_path / "p").exists()
+
+
+def test_lerobot_states_alone_video_features_and_missing_ones(tmp_path, capsys):
     from crl.data.importers.lerobot import import_lerobot, main
 
     _lerobot(tmp_path / "v", video=True)
-    with pytest.raises(DatasetError, match=r"'observation\.image' is stored as mp4 videos .* import without image="):
-        import_lerobot(tmp_path / "v", tmp_path / "o", image="observation.image")
     assert import_lerobot(tmp_path / "v", tmp_path / "o")["frames"] == 8  # the states alone
     assert open_dataset(tmp_path / "o").image.shape == (8, 0, 0, 3)
     assert main([f"src={tmp_path / 'v'}", f"out={tmp_path / 'p'}", "state=observation.joints"]) == 2
