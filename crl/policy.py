@@ -178,15 +178,20 @@ class Policy(BasePolicy):
         from crl.config import from_container
         from crl.networks import build_actor
 
-        hparams, state = ckpt["hyper_parameters"], ckpt["state_dict"]
-        cfg = from_container(hparams["config"])
+        from crl.config import ConfigError
+
+        hparams, state = _checked_hyperparameters(ckpt, path), ckpt["state_dict"]
+        try:
+            cfg = from_container(hparams["config"])
+        except ConfigError as exc:
+            raise CheckpointError(f"{path}: field 'hyper_parameters.config' is not a valid config ({exc})") from exc
         obs_shape = tuple(hparams["obs_shape"])
-        actor = build_actor(cfg.algo, obs_shape, hparams["action_dim"], hparams.get("state_stats"))
         prefix = "actor."
         try:
+            actor = build_actor(cfg.algo, obs_shape, hparams["action_dim"], hparams.get("state_stats"))
             actor.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
-        except RuntimeError as exc:
-            first_line = str(exc).splitlines()[0]
+        except (RuntimeError, ValueError, TypeError) as exc:
+            first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise CheckpointError(f"{path}: actor weights do not match its config ({first_line})") from exc
         head = PolicyHead(actor, hparams["action_low"], hparams["action_high"], state.get("action_mean"),
                           state.get("action_std"), images=len(obs_shape) == 3).to(device)
@@ -282,6 +287,35 @@ def read_artifact_metadata(path: Path) -> dict[str, Any]:
     if meta.get("kind") != ARTIFACT_KIND or meta.get("format") not in ("torchscript", "onnx"):
         raise CheckpointError(f"{meta_file}: not a {ARTIFACT_KIND} metadata file (fields 'kind'/'format')")
     return meta
+
+
+def _checked_hyperparameters(ckpt: dict, path: str | Path) -> dict:
+    """The fields a policy is built from, each of the type it must have, else one error naming it."""
+    hp = ckpt["hyper_parameters"]
+
+    def numbers(value, length=None) -> bool:
+        return (isinstance(value, list | tuple) and all(isinstance(v, int | float) and not isinstance(v, bool)
+                                                        for v in value) and (length is None or len(value) == length))
+
+    dim = hp.get("action_dim")
+    stats = hp.get("state_stats")
+    checks = [
+        ("config", isinstance(hp.get("config"), dict), "a config mapping"),
+        ("obs_shape", numbers(hp.get("obs_shape")) and len(hp["obs_shape"]) in (1, 3)
+         and all(isinstance(v, int) and v > 0 for v in hp["obs_shape"]), "(H, W, C) or (S,), positive integers"),
+        ("action_dim", isinstance(dim, int) and not isinstance(dim, bool) and dim > 0, "a positive integer"),
+        ("action_low", numbers(hp.get("action_low"), dim), f"{dim} numbers"),
+        ("action_high", numbers(hp.get("action_high"), dim), f"{dim} numbers"),
+        ("state_stats", stats is None or isinstance(stats, dict) and all(
+            numbers(stats.get(k)) for k in ("mean", "std")), "null or {mean, std} lists of numbers"),
+    ]
+    for field, ok, expected in checks:
+        if not ok:
+            raise CheckpointError(f"{path}: field 'hyper_parameters.{field}' is {hp.get(field)!r:.80}; expected "
+                                  f"{expected}")
+    if not isinstance(ckpt["state_dict"], dict):
+        raise CheckpointError(f"{path}: field 'state_dict' is not a mapping of tensors")
+    return hp
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import _compat_pickle
 import io
 import pickle
+import tokenize
 from pathlib import Path
 from typing import Any
 
@@ -72,8 +73,11 @@ def load_object_npy(path: str | Path) -> Any:
             version = np.lib.format.read_magic(f)
             shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
                                else np.lib.format.read_array_header_2_0(f))
-        except ValueError as exc:
+        except (ValueError, SyntaxError, TypeError, tokenize.TokenError) as exc:  # numpy parses the header's text
             raise pickle.UnpicklingError(f"{path}: not a .npy file ({exc})") from exc
         if dtype.hasobject:
             return loads(f.read(), str(path))
-        return np.fromfile(f, dtype=dtype).reshape(shape)
+        values = np.fromfile(f, dtype=dtype)
+        if values.size != int(np.prod(shape)):
+            raise pickle.UnpicklingError(f"{path}: holds {values.size} values; its header says shape {shape}")
+        return values.reshape(shape)

@@ -1,7 +1,8 @@
 """Fuzzing the readers of untrusted bytes: Bridge pickles (through the restricted unpickler), the robot server's
-replies, dataset `meta.json` files and raw Bridge trajectory folders. Each case is a valid input with random byte
-edits (flips, truncation, insertion); every case must end in a correct read or the reader's one documented error,
-never another exception or a hang (hypothesis' deadline). The default tier runs a short campaign; the slow tier
+replies, dataset `meta.json` files, raw Bridge trajectory folders, Bridge numpy files, TFRecord files (BridgeData V2's
+own and RLDS shards) and policy checkpoints. Each case is a valid input with random byte edits (flips, truncation,
+insertion) or one field deleted or replaced; every case must end in a correct read or the reader's one documented
+error, never another exception or a hang (hypothesis' deadline). The default tier runs a short campaign; the slow tier
 (`tox -e slow`) a long one. Figures in docs/reliability.md."""
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from hypothesis import strategies as st
 
 from crl.data.format import DatasetError, open_dataset
 from real_eval import safe_pickle
-from real_eval.bridge import TrajectoryError, read_raw
+from real_eval.bridge import TrajectoryError, read_numpy, read_raw, read_rlds, read_tfrecord
 from real_eval.widowx_remote import decode, encode
 
 OUTCOMES: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
@@ -149,8 +150,98 @@ def _raw_case(data: bytes, name: str, folder, root) -> None:
         OUTCOMES["Bridge raw trajectory"]["one error"] += 1
 
 
+def _numpy_file() -> bytes:
+    import io
+
+    rng = np.random.default_rng(0)
+    obs = [{"images0": rng.integers(0, 255, (8, 8, 3), dtype=np.uint8), "state": rng.normal(size=7), "time_stamp": t}
+           for t in range(4)]
+    traj = {"observations": obs[:-1], "next_observations": obs[1:], "actions": [rng.normal(size=7)] * 3,
+            "terminals": [0] * 3, "language": ["wipe the table"]}
+    buf = io.BytesIO()
+    np.save(buf, np.array([traj, traj], dtype=object), allow_pickle=True)
+    return buf.getvalue()
+
+
+def _tfrecord_files() -> dict[str, bytes]:
+    """A BridgeData V2 `out.tfrecord` and an RLDS shard, two records each."""
+    import io
+
+    from PIL import Image
+
+    from real_eval.tfrecord import encode_example, encode_tensor, masked_crc
+
+    def framed(records):
+        import struct
+
+        return b"".join(struct.pack("<Q", len(r)) + struct.pack("<I", masked_crc(struct.pack("<Q", len(r)))) + r +
+                        struct.pack("<I", masked_crc(r)) for r in records)
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 255, (4, 8, 8, 3), dtype=np.uint8)
+    states, actions = rng.normal(size=(4, 7)).astype(np.float32), rng.normal(size=(3, 7)).astype(np.float32)
+    v2 = {"observations/images0": frames[:-1], "observations/state": states[:-1], "next_observations/images0":
+          frames[1:], "next_observations/state": states[1:], "actions": actions, "language": np.array(["stack"])}
+    jpeg = io.BytesIO()
+    Image.fromarray(frames[0]).save(jpeg, format="JPEG")
+    rlds = {"steps/observation/image_0": [jpeg.getvalue()] * 4, "steps/observation/state": states.ravel(),
+            "steps/action": np.concatenate([actions, actions[:1]]).ravel(), "steps/language_instruction": [b"stack"] * 4}
+    v2_record = encode_example({k: [encode_tensor(v)] for k, v in v2.items()})
+    return {"tfrecord": framed([v2_record] * 2), "rlds": framed([encode_example(rlds)] * 2)}
+
+
+NUMPY_FILE, TFRECORDS = _numpy_file(), _tfrecord_files()
+
+
+def _numpy_case(data: bytes, root) -> None:
+    (root / "out.npy").write_bytes(data)
+    try:
+        list(read_numpy(root / "out.npy", image_size=8))
+        OUTCOMES["Bridge numpy file"]["read"] += 1
+    except TrajectoryError as exc:
+        assert str(root / "out.npy") in str(exc)
+        OUTCOMES["Bridge numpy file"]["one error"] += 1
+
+
+def _tfrecord_case(data: bytes, layout: str, root) -> None:
+    """The record checksums would catch almost every byte edit: the decoders are fuzzed unverified."""
+    file = root / f"{layout}.tfrecord"
+    file.write_bytes(data)
+    read = read_tfrecord if layout == "tfrecord" else read_rlds
+    try:
+        list(read(file, image_size=8, verify=False))
+        OUTCOMES[f"TFRecord ({layout})"]["read"] += 1
+    except TrajectoryError as exc:
+        assert str(file) in str(exc)
+        OUTCOMES[f"TFRecord ({layout})"]["one error"] += 1
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, reach_dataset):
+    """A policy checkpoint of a two-step smoke run."""
+    from crl.train import main
+
+    run = tmp_path_factory.mktemp("ckpt") / "run"
+    assert main(["experiment=smoke", f"data.path={reach_dataset}", f"run_dir={run}", "logger=none",
+                 "trainer.max_steps=2", "eval.num_goals=1", "eval.videos=0", "eval.random_baseline=false"]) == 0
+    return run / "checkpoints" / "last.ckpt"
+
+
+def _checkpoint_case(data: bytes, root) -> None:
+    from crl.policy import CheckpointError, load_policy
+
+    file = root / "case.ckpt"
+    file.write_bytes(data)
+    try:
+        load_policy(file)
+        OUTCOMES["policy checkpoint"]["read"] += 1
+    except CheckpointError as exc:
+        assert str(file) in str(exc)
+        OUTCOMES["policy checkpoint"]["one error"] += 1
+
+
 def _tests(examples: int, mark=None):
-    """The four campaigns at one size."""
+    """The campaigns at one size."""
 
     @_campaign(examples)
     @given(data=edited(PICKLE))
@@ -189,14 +280,45 @@ def _tests(examples: int, mark=None):
         mutated = pickle.dumps(data.draw(replaced_field(obs, PICKLED_VALUES)))
         _raw_case(mutated, "obs_dict.pkl", raw_trajectory, tmp_path_factory.getbasetemp())
 
-    tests = (pickles, replies, meta_files, raw_folders, meta_fields, raw_fields)
+    @_campaign(examples // 3)
+    @given(data=st.data())
+    def numpy_files(tmp_path_factory, data):
+        _numpy_case(data.draw(edited(NUMPY_FILE)), tmp_path_factory.getbasetemp())
+
+    @_campaign(examples // 3)
+    @given(data=st.data(), layout=st.sampled_from(sorted(TFRECORDS)))
+    def tfrecords(tmp_path_factory, data, layout):
+        _tfrecord_case(data.draw(edited(TFRECORDS[layout])), layout, tmp_path_factory.getbasetemp())
+
+    @_campaign(examples // 3)
+    @given(data=st.data())
+    def checkpoints(checkpoint, tmp_path_factory, data):
+        _checkpoint_case(data.draw(edited(checkpoint.read_bytes())), tmp_path_factory.getbasetemp())
+
+    @_campaign(examples // 3)
+    @given(data=st.data())
+    def checkpoint_fields(checkpoint, tmp_path_factory, data):
+        import io
+
+        import torch
+
+        ckpt = torch.load(checkpoint, weights_only=True)
+        ckpt["hyper_parameters"] = data.draw(replaced_field(ckpt["hyper_parameters"], JSON_VALUES))
+        buf = io.BytesIO()
+        torch.save(ckpt, buf)
+        _checkpoint_case(buf.getvalue(), tmp_path_factory.getbasetemp())
+
+    tests = (pickles, replies, meta_files, raw_folders, meta_fields, raw_fields, numpy_files, tfrecords, checkpoints,
+             checkpoint_fields)
     return tuple(mark(t) for t in tests) if mark else tests
 
 
 (test_fuzz_pickles, test_fuzz_robot_replies, test_fuzz_meta_json, test_fuzz_raw_trajectories,
- test_fuzz_meta_fields, test_fuzz_raw_fields) = _tests(SHORT)
+ test_fuzz_meta_fields, test_fuzz_raw_fields, test_fuzz_numpy_files, test_fuzz_tfrecords, test_fuzz_checkpoints,
+ test_fuzz_checkpoint_fields) = _tests(SHORT)
 (test_campaign_pickles, test_campaign_robot_replies, test_campaign_meta_json, test_campaign_raw_trajectories,
- test_campaign_meta_fields, test_campaign_raw_fields) = _tests(LONG, pytest.mark.slow)
+ test_campaign_meta_fields, test_campaign_raw_fields, test_campaign_numpy_files, test_campaign_tfrecords,
+ test_campaign_checkpoints, test_campaign_checkpoint_fields) = _tests(LONG, pytest.mark.slow)
 
 
 def test_report_outcomes(capsys):
