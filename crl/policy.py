@@ -175,10 +175,8 @@ class Policy(BasePolicy):
     def from_checkpoint_dict(cls, ckpt: dict, path: str | Path, device: str | torch.device = "cpu",
                              sample: bool | None = None, seed: int = 0) -> Policy:
         """From an already loaded and validated checkpoint (`load_checkpoint`); `path` names it in errors."""
-        from crl.config import from_container
+        from crl.config import ConfigError, from_container
         from crl.networks import build_actor
-
-        from crl.config import ConfigError
 
         hparams, state = _checked_hyperparameters(ckpt, path), ckpt["state_dict"]
         try:

@@ -188,33 +188,36 @@ def read_rlds(file: str | Path, image_size: int = 128, verify: bool = True) -> I
 
     RLDS step t holds (o_t, a_t); the last step's action has no next frame, so a T-step episode gives T frames and
     the T - 1 actions between them."""
+    for name, ex in _examples(Path(file), verify):
+        missing = [k for k in (RLDS_IMAGE, RLDS_STATE, RLDS_ACTION) if k not in ex]
+        if missing:
+            raise TrajectoryError(f"{name}: no field {', '.join(repr(k) for k in missing)} (an RLDS episode "
+                                  f"needs {RLDS_IMAGE}, {RLDS_STATE} and {RLDS_ACTION})")
+        frames, states, actions = ex[RLDS_IMAGE], ex[RLDS_STATE], ex[RLDS_ACTION]
+        steps = len(frames)
+        if not isinstance(frames, list) or steps < 2:
+            raise TrajectoryError(f"{name}: field '{RLDS_IMAGE}' holds {steps} encoded frames; need >= 2")
+        for key, values in ((RLDS_STATE, states), (RLDS_ACTION, actions)):
+            if isinstance(values, list) or values.size != 7 * steps:
+                raise TrajectoryError(f"{name}: field '{key}' holds {len(values)} values; expected "
+                                      f"{steps} steps x 7")
+        language = ex.get(RLDS_LANGUAGE) or [b""]
+        yield Trajectory(name, np.stack([_rlds_frame(f, name, t, image_size) for t, f in enumerate(frames)]),
+                         states.reshape(steps, 7).astype(np.float32),
+                         actions.reshape(steps, 7)[:-1].astype(np.float32),
+                         language[0].decode("utf-8", "replace") if isinstance(language, list) else "")
+
+
+def _examples(file: Path, verify: bool) -> Iterator[tuple[str, dict]]:
+    """(`file[i]`, the decoded tf.train.Example) of each record; framing and decoding problems as TrajectoryError."""
     from real_eval.tfrecord import RecordError, parse_example, read_records
 
-    file = Path(file)
     try:
         for i, record in enumerate(read_records(file, verify)):
-            name = f"{file}[{i}]"
             try:
-                ex = parse_example(record)
+                yield f"{file}[{i}]", parse_example(record)
             except RecordError as exc:
-                raise TrajectoryError(f"{name}: not a tf.train.Example ({exc})") from exc
-            missing = [k for k in (RLDS_IMAGE, RLDS_STATE, RLDS_ACTION) if k not in ex]
-            if missing:
-                raise TrajectoryError(f"{name}: no field {', '.join(repr(k) for k in missing)} (an RLDS episode "
-                                      f"needs {RLDS_IMAGE}, {RLDS_STATE} and {RLDS_ACTION})")
-            frames, states, actions = ex[RLDS_IMAGE], ex[RLDS_STATE], ex[RLDS_ACTION]
-            steps = len(frames)
-            if not isinstance(frames, list) or steps < 2:
-                raise TrajectoryError(f"{name}: field '{RLDS_IMAGE}' holds {steps} encoded frames; need >= 2")
-            for key, values in ((RLDS_STATE, states), (RLDS_ACTION, actions)):
-                if isinstance(values, list) or values.size != 7 * steps:
-                    raise TrajectoryError(f"{name}: field '{key}' holds {len(values)} values; expected "
-                                          f"{steps} steps x 7")
-            language = ex.get(RLDS_LANGUAGE) or [b""]
-            yield Trajectory(name, np.stack([_rlds_frame(f, name, t, image_size) for t, f in enumerate(frames)]),
-                             states.reshape(steps, 7).astype(np.float32),
-                             actions.reshape(steps, 7)[:-1].astype(np.float32),
-                             language[0].decode("utf-8", "replace") if isinstance(language, list) else "")
+                raise TrajectoryError(f"{file}[{i}]: not a tf.train.Example ({exc})") from exc
     except RecordError as exc:
         raise TrajectoryError(str(exc)) from exc
 
@@ -237,50 +240,41 @@ def read_tfrecord(file: str | Path, image_size: int = 128, verify: bool = True) 
     holding a `tf.io.serialize_tensor` TensorProto: `observations/images0` uint8 (T, 128, 128, 3),
     `observations/state` float32 (T, 7), the same under `next_observations/`, `actions` float32 (T, 7),
     `terminals`, `truncates` and `language` (strings)."""
-    from real_eval.tfrecord import RecordError, parse_example, parse_tensor, read_records
+    from real_eval.tfrecord import RecordError, parse_tensor
 
-    file = Path(file)
-    try:
-        for i, record in enumerate(read_records(file, verify)):
-            name = f"{file}[{i}]"
+    for name, ex in _examples(Path(file), verify):
+        missing = [k for k in TFRECORD_FIELDS if k not in ex]
+        if missing:
+            hint = " (this looks like an RLDS shard: format=rlds)" if RLDS_IMAGE in ex else ""
+            raise TrajectoryError(f"{name}: no field {', '.join(repr(k) for k in missing)}{hint}")
+        tensors = {}
+        for key in (*TFRECORD_FIELDS, "language"):
+            value = ex.get(key)
+            if value is None:
+                continue
+            if not isinstance(value, list) or len(value) != 1:
+                raise TrajectoryError(f"{name}: field '{key}' is not one serialized tensor (a bytes list of one)")
             try:
-                ex = parse_example(record)
+                tensors[key] = parse_tensor(value[0])
             except RecordError as exc:
-                raise TrajectoryError(f"{name}: not a tf.train.Example ({exc})") from exc
-            missing = [k for k in TFRECORD_FIELDS if k not in ex]
-            if missing:
-                hint = " (this looks like an RLDS shard: format=rlds)" if RLDS_IMAGE in ex else ""
-                raise TrajectoryError(f"{name}: no field {', '.join(repr(k) for k in missing)}{hint}")
-            tensors = {}
-            for key in (*TFRECORD_FIELDS, "language"):
-                value = ex.get(key)
-                if value is None:
-                    continue
-                if not isinstance(value, list) or len(value) != 1:
-                    raise TrajectoryError(f"{name}: field '{key}' is not one serialized tensor (a bytes list of one)")
-                try:
-                    tensors[key] = parse_tensor(value[0])
-                except RecordError as exc:
-                    raise TrajectoryError(f"{name}: field '{key}': {exc}") from exc
-            obs, nxt = tensors["observations/images0"], tensors["next_observations/images0"]
-            steps = len(tensors["actions"])
-            expected = {"observations/images0": (steps, None, None, 3), "next_observations/images0": (steps, None,
-                        None, 3), "observations/state": (steps, 7), "next_observations/state": (steps, 7),
-                        "actions": (steps, 7)}
-            for key, shape in expected.items():
-                got = tensors[key].shape
-                if len(got) != len(shape) or any(e is not None and g != e for g, e in zip(got, shape, strict=True)):
-                    shown = "x".join("S" if e is None else str(e) for e in shape)
-                    raise TrajectoryError(f"{name}: field '{key}' has shape {list(got)}; expected {shown} "
-                                          f"({steps} actions)")
-            if steps < 1 or obs.dtype != np.uint8 or nxt.dtype != np.uint8:
-                raise TrajectoryError(f"{name}: {steps} actions, images of dtype {obs.dtype}; expected >= 1 and uint8")
-            frames = np.concatenate([obs, nxt[-1:]])
-            states = np.concatenate([tensors["observations/state"], tensors["next_observations/state"][-1:]])
-            language = tensors.get("language", np.zeros(0, dtype=object)).reshape(-1)
-            text = language[0] if len(language) and isinstance(language[0], bytes) else b""
-            yield Trajectory(name, np.stack([resize(np.ascontiguousarray(f), image_size) for f in frames]),
-                             states.astype(np.float32), tensors["actions"].astype(np.float32),
-                             text.decode("utf-8", "replace"))
-    except RecordError as exc:
-        raise TrajectoryError(str(exc)) from exc
+                raise TrajectoryError(f"{name}: field '{key}': {exc}") from exc
+        obs, nxt = tensors["observations/images0"], tensors["next_observations/images0"]
+        steps = len(tensors["actions"])
+        expected = {"observations/images0": (steps, None, None, 3), "next_observations/images0": (steps, None,
+                    None, 3), "observations/state": (steps, 7), "next_observations/state": (steps, 7),
+                    "actions": (steps, 7)}
+        for key, shape in expected.items():
+            got = tensors[key].shape
+            if len(got) != len(shape) or any(e is not None and g != e for g, e in zip(got, shape, strict=True)):
+                shown = "x".join("S" if e is None else str(e) for e in shape)
+                raise TrajectoryError(f"{name}: field '{key}' has shape {list(got)}; expected {shown} "
+                                      f"({steps} actions)")
+        if steps < 1 or obs.dtype != np.uint8 or nxt.dtype != np.uint8:
+            raise TrajectoryError(f"{name}: {steps} actions, images of dtype {obs.dtype}; expected >= 1 and uint8")
+        frames = np.concatenate([obs, nxt[-1:]])
+        states = np.concatenate([tensors["observations/state"], tensors["next_observations/state"][-1:]])
+        language = tensors.get("language", np.zeros(0, dtype=object)).reshape(-1)
+        text = language[0] if len(language) and isinstance(language[0], bytes) else b""
+        yield Trajectory(name, np.stack([resize(np.ascontiguousarray(f), image_size) for f in frames]),
+                         states.astype(np.float32), tensors["actions"].astype(np.float32),
+                         text.decode("utf-8", "replace"))

@@ -125,6 +125,17 @@ def _signed64(value: int) -> int:
     return value - (1 << 64) if value >= 1 << 63 else value
 
 
+def _int_values(wire: int, value: bytes | int) -> list[int]:
+    """A repeated integer field's values: one varint per field (wire type 0) or packed varints (wire type 2)."""
+    if wire == 0:
+        return [_signed64(value)]
+    values, pos = [], 0
+    while pos < len(value):
+        x, pos = _varint(value, pos)
+        values.append(_signed64(x))
+    return values
+
+
 def _feature(buf: bytes) -> list[bytes] | np.ndarray:
     """One Feature: a list of bytes, or a float32 / int64 array."""
     for number, _, payload in _fields(buf):
@@ -133,19 +144,8 @@ def _feature(buf: bytes) -> list[bytes] | np.ndarray:
         if number == 2:  # FloatList: packed (wire 2) or one value per field (wire 5)
             parts = [np.frombuffer(v, "<f4") for n, _, v in _fields(payload) if n == 1]
             return np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
-        if number == 3:  # Int64List: packed varints (wire 2) or one varint per field (wire 0)
-            values: list[int] = []
-            for n, w, v in _fields(payload):
-                if n != 1:
-                    continue
-                if w == 0:
-                    values.append(_signed64(v))
-                else:
-                    pos = 0
-                    while pos < len(v):
-                        x, pos = _varint(v, pos)
-                        values.append(_signed64(x))
-            return np.asarray(values, np.int64)
+        if number == 3:  # Int64List
+            return np.asarray([x for n, w, v in _fields(payload) if n == 1 for x in _int_values(w, v)], np.int64)
     return []  # a Feature with no list set
 
 
@@ -198,15 +198,7 @@ def parse_tensor(buf: bytes) -> np.ndarray:
             strings.append(value)
         elif number in _VALUE_FIELDS:
             kind = _VALUE_FIELDS[number]
-            if kind != "int":
-                values.extend(np.frombuffer(value, kind).tolist())
-            elif wire == 0:
-                values.append(_signed64(value))
-            else:
-                pos = 0
-                while pos < len(value):
-                    x, pos = _varint(value, pos)
-                    values.append(_signed64(x))
+            values.extend(np.frombuffer(value, kind).tolist() if kind != "int" else _int_values(wire, value))
     if any(d < 0 for d in shape):
         raise RecordError(f"tensor shape {shape} has an unknown dimension")
     size = int(np.prod(shape)) if shape else 1
@@ -284,8 +276,14 @@ def encode_example(features: dict[str, list[bytes] | np.ndarray]) -> bytes:
     return _length_delimited(1, entries)
 
 
+def frame_records(records: list[bytes]) -> bytes:
+    """Records framed as a TFRecord file holds them."""
+    out = bytearray()
+    for data in records:
+        header = struct.pack("<Q", len(data))
+        out += header + struct.pack("<I", masked_crc(header)) + data + struct.pack("<I", masked_crc(data))
+    return bytes(out)
+
+
 def write_records(path: str | Path, records: list[bytes]) -> None:
-    with Path(path).open("wb") as f:
-        for data in records:
-            header = struct.pack("<Q", len(data))
-            f.write(header + struct.pack("<I", masked_crc(header)) + data + struct.pack("<I", masked_crc(data)))
+    Path(path).write_bytes(frame_records(records))

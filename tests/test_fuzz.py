@@ -118,14 +118,19 @@ def dataset_and_folder(tmp_path_factory, reach_dataset):
     return reach_dataset, copy
 
 
+def _outcome(campaign: str, read, error: type[Exception], named) -> None:
+    """Run one case: a correct read, or `error` naming the input (the reader's one documented error)."""
+    try:
+        read()
+        OUTCOMES[campaign]["read"] += 1
+    except error as exc:
+        assert str(named) in str(exc)
+        OUTCOMES[campaign]["one error"] += 1
+
+
 def _meta_case(text: bytes, copy) -> None:
     (copy / "meta.json").write_bytes(text)
-    try:
-        open_dataset(copy)
-        OUTCOMES["dataset meta.json"]["read"] += 1
-    except DatasetError as exc:
-        assert str(copy) in str(exc)
-        OUTCOMES["dataset meta.json"]["one error"] += 1
+    _outcome("dataset meta.json", lambda: open_dataset(copy), DatasetError, copy)
 
 
 @pytest.fixture(scope="module")
@@ -142,12 +147,7 @@ def _raw_case(data: bytes, name: str, folder, root) -> None:
         shutil.rmtree(copy)
     shutil.copytree(folder, copy)
     (copy / name).write_bytes(data)
-    try:
-        read_raw(copy, image_size=32)
-        OUTCOMES["Bridge raw trajectory"]["read"] += 1
-    except TrajectoryError as exc:
-        assert str(copy) in str(exc)
-        OUTCOMES["Bridge raw trajectory"]["one error"] += 1
+    _outcome("Bridge raw trajectory", lambda: read_raw(copy, image_size=32), TrajectoryError, copy)
 
 
 def _numpy_file() -> bytes:
@@ -169,13 +169,7 @@ def _tfrecord_files() -> dict[str, bytes]:
 
     from PIL import Image
 
-    from real_eval.tfrecord import encode_example, encode_tensor, masked_crc
-
-    def framed(records):
-        import struct
-
-        return b"".join(struct.pack("<Q", len(r)) + struct.pack("<I", masked_crc(struct.pack("<Q", len(r)))) + r +
-                        struct.pack("<I", masked_crc(r)) for r in records)
+    from real_eval.tfrecord import encode_example, encode_tensor, frame_records
 
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 255, (4, 8, 8, 3), dtype=np.uint8)
@@ -185,9 +179,10 @@ def _tfrecord_files() -> dict[str, bytes]:
     jpeg = io.BytesIO()
     Image.fromarray(frames[0]).save(jpeg, format="JPEG")
     rlds = {"steps/observation/image_0": [jpeg.getvalue()] * 4, "steps/observation/state": states.ravel(),
-            "steps/action": np.concatenate([actions, actions[:1]]).ravel(), "steps/language_instruction": [b"stack"] * 4}
+            "steps/action": np.concatenate([actions, actions[:1]]).ravel(),
+            "steps/language_instruction": [b"stack"] * 4}
     v2_record = encode_example({k: [encode_tensor(v)] for k, v in v2.items()})
-    return {"tfrecord": framed([v2_record] * 2), "rlds": framed([encode_example(rlds)] * 2)}
+    return {"tfrecord": frame_records([v2_record] * 2), "rlds": frame_records([encode_example(rlds)] * 2)}
 
 
 NUMPY_FILE, TFRECORDS = _numpy_file(), _tfrecord_files()
@@ -195,12 +190,8 @@ NUMPY_FILE, TFRECORDS = _numpy_file(), _tfrecord_files()
 
 def _numpy_case(data: bytes, root) -> None:
     (root / "out.npy").write_bytes(data)
-    try:
-        list(read_numpy(root / "out.npy", image_size=8))
-        OUTCOMES["Bridge numpy file"]["read"] += 1
-    except TrajectoryError as exc:
-        assert str(root / "out.npy") in str(exc)
-        OUTCOMES["Bridge numpy file"]["one error"] += 1
+    _outcome("Bridge numpy file", lambda: list(read_numpy(root / "out.npy", image_size=8)), TrajectoryError,
+             root / "out.npy")
 
 
 def _tfrecord_case(data: bytes, layout: str, root) -> None:
@@ -208,12 +199,7 @@ def _tfrecord_case(data: bytes, layout: str, root) -> None:
     file = root / f"{layout}.tfrecord"
     file.write_bytes(data)
     read = read_tfrecord if layout == "tfrecord" else read_rlds
-    try:
-        list(read(file, image_size=8, verify=False))
-        OUTCOMES[f"TFRecord ({layout})"]["read"] += 1
-    except TrajectoryError as exc:
-        assert str(file) in str(exc)
-        OUTCOMES[f"TFRecord ({layout})"]["one error"] += 1
+    _outcome(f"TFRecord ({layout})", lambda: list(read(file, image_size=8, verify=False)), TrajectoryError, file)
 
 
 @pytest.fixture(scope="module")
@@ -232,12 +218,7 @@ def _checkpoint_case(data: bytes, root) -> None:
 
     file = root / "case.ckpt"
     file.write_bytes(data)
-    try:
-        load_policy(file)
-        OUTCOMES["policy checkpoint"]["read"] += 1
-    except CheckpointError as exc:
-        assert str(file) in str(exc)
-        OUTCOMES["policy checkpoint"]["one error"] += 1
+    _outcome("policy checkpoint", lambda: load_policy(file), CheckpointError, file)
 
 
 def _tests(examples: int, mark=None):
