@@ -129,6 +129,7 @@ def _int_values(wire: int, value: bytes | int) -> list[int]:
     """A repeated integer field's values: one varint per field (wire type 0) or packed varints (wire type 2)."""
     if wire == 0:
         return [_signed64(value)]
+    value = _message(value, "integer list")
     values, pos = [], 0
     while pos < len(value):
         x, pos = _varint(value, pos)
@@ -136,13 +137,28 @@ def _int_values(wire: int, value: bytes | int) -> list[int]:
     return values
 
 
+def _message(value: bytes | int, what: str) -> bytes:
+    """A field that must hold a nested message or packed values (wire type 2), else one RecordError."""
+    if not isinstance(value, bytes):
+        raise RecordError(f"{what}: expected a length-delimited field, found a varint")
+    return value
+
+
+def _floats(value: bytes | int) -> np.ndarray:
+    data = _message(value, "float list")
+    if len(data) % 4:
+        raise RecordError(f"float list of {len(data)} bytes (not a multiple of 4)")
+    return np.frombuffer(data, "<f4")
+
+
 def _feature(buf: bytes) -> list[bytes] | np.ndarray:
     """One Feature: a list of bytes, or a float32 / int64 array."""
     for number, _, payload in _fields(buf):
+        payload = _message(payload, "Feature")
         if number == 1:  # BytesList
             return [v for n, w, v in _fields(payload) if n == 1 and w == 2]
         if number == 2:  # FloatList: packed (wire 2) or one value per field (wire 5)
-            parts = [np.frombuffer(v, "<f4") for n, _, v in _fields(payload) if n == 1]
+            parts = [_floats(v) for n, _, v in _fields(payload) if n == 1]
             return np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
         if number == 3:  # Int64List
             return np.asarray([x for n, w, v in _fields(payload) if n == 1 for x in _int_values(w, v)], np.int64)
@@ -159,11 +175,11 @@ def parse_example(record: bytes) -> dict[str, list[bytes] | np.ndarray]:
             if entry_number != 1:
                 continue
             key, value = None, b""
-            for n, _, v in _fields(entry):
+            for n, _, v in _fields(_message(entry, "Features entry")):
                 if n == 1:
-                    key = v.decode("utf-8")
+                    key = _message(v, "feature name").decode("utf-8", "replace")
                 elif n == 2:
-                    value = v
+                    value = _message(v, f"feature {key!r}")
             if key is not None:
                 features[key] = _feature(value)
     return features
@@ -189,7 +205,7 @@ def parse_tensor(buf: bytes) -> np.ndarray:
         elif number == 2 and wire == 2:
             for n, w, dim in _fields(value):
                 if n == 2 and w == 2:
-                    shape.append(next((_signed64(v) for k, _, v in _fields(dim) if k == 1), 0))
+                    shape.append(next((_signed64(v) for k, wd, v in _fields(dim) if k == 1 and wd == 0), 0))
                 elif n == 3 and w == 0 and value:
                     raise RecordError("tensor of unknown rank")
         elif number == 4 and wire == 2:
@@ -198,7 +214,12 @@ def parse_tensor(buf: bytes) -> np.ndarray:
             strings.append(value)
         elif number in _VALUE_FIELDS:
             kind = _VALUE_FIELDS[number]
-            values.extend(np.frombuffer(value, kind).tolist() if kind != "int" else _int_values(wire, value))
+            if kind == "int":
+                values.extend(_int_values(wire, value))
+            elif isinstance(value, bytes) and len(value) % np.dtype(kind).itemsize == 0:
+                values.extend(np.frombuffer(value, kind).tolist())
+            else:
+                raise RecordError(f"tensor value field {number} is not packed {np.dtype(kind)} values")
     if any(d < 0 for d in shape):
         raise RecordError(f"tensor shape {shape} has an unknown dimension")
     size = int(np.prod(shape)) if shape else 1
