@@ -39,13 +39,19 @@ class RunCSVLogger(CSVLogger):
 
 class FlushMetricsAtCheckpoints(Callback):
     """Before each checkpoint, write the buffered metrics rows and record in the checkpoint how many rows metrics.csv
-    then holds: the rows a run resumed from it keeps (`roll_back_metrics`)."""
+    then holds; a run resumed from it keeps those rows (`roll_back_metrics`)."""
 
     def on_save_checkpoint(self, trainer, pl_module, checkpoint) -> None:
         for logger in trainer.loggers:
             if isinstance(logger, RunCSVLogger):
                 logger.save()
                 checkpoint[METRICS_ROWS_KEY] = _count_rows(Path(logger.experiment.metrics_file_path))
+
+    def on_load_checkpoint(self, trainer, pl_module, checkpoint) -> None:
+        if METRICS_ROWS_KEY in checkpoint and trainer.is_global_zero:
+            for logger in trainer.loggers:
+                if isinstance(logger, RunCSVLogger):
+                    roll_back_metrics(Path(logger.experiment.metrics_file_path), checkpoint[METRICS_ROWS_KEY])
 
 
 METRICS_ROWS_KEY = "metrics_csv_rows"

@@ -251,7 +251,7 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     from crl.algorithms import module_class
     from crl.callbacks import GoalEvaluation
     from crl.data.datamodule import GoalDataModule
-    from crl.loggers import METRICS_ROWS_KEY, quiet_lightning, roll_back_metrics
+    from crl.loggers import quiet_lightning
     from crl.perf import apply_thread_settings
     from crl.plots import learning_curve
     from crl.tasks import check_task, ensure_dataset
@@ -271,12 +271,6 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     print(f"run folder: {run_dir}\ndevice: {device} x {trainer.num_devices}, precision {trainer.precision}", flush=True)
     if trainer.is_global_zero:
         record_provenance(run_dir, argv)
-        if cfg.ckpt_path:
-            import torch
-
-            ckpt = torch.load(cfg.ckpt_path, map_location="cpu", mmap=True, weights_only=True)
-            if METRICS_ROWS_KEY in ckpt:
-                roll_back_metrics(run_dir / "metrics.csv", ckpt[METRICS_ROWS_KEY])
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = module_class(cfg.algo.method).for_data(cfg, datamodule)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
