@@ -12,6 +12,9 @@ every piece that measured faster; docs/performance.md has the table):
   their parameter names.
 - `perf.adam`: `default`, `foreach` (one kernel per group of tensors) or `fused` Adam.
 - `perf.threads`: torch's intra-op threads (null: torch's default, one per core).
+- `perf.bf16_fallback`: a bf16 precision becomes fp32 on a device without native bf16 arithmetic
+  (`effective_precision`). There bf16 is emulated: measured on a 2-core AVX2 CPU, a bf16 MLP step is about 7x
+  and a bf16 convolution step about 20x slower than fp32 (docs/performance.md), so `perf=fast` would be the slow path.
 """
 
 from __future__ import annotations
@@ -28,6 +31,31 @@ def apply_thread_settings(perf: Any) -> None:
     """torch's intra-op threads: `perf.threads`, or torch's own default (set again, since an earlier call in
     this process may have changed it)."""
     torch.set_num_threads(int(perf.threads) if perf.threads else _DEFAULT_THREADS)
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether `device` has a fast bf16 path for matmuls and convolutions. On a CPU, PyTorch sends them to oneDNN
+    only where the CPU has AVX512 (bf16 in hardware with AVX512-BF16 or AMX); on an AVX2 CPU they fall back to a
+    generic kernel many times slower than fp32. On CUDA: tensor-core bf16, from Ampere (compute capability 8.0) on.
+    Where it cannot tell, it answers True, so that what was asked runs."""
+    try:
+        if device.type == "cpu":
+            return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        if device.type == "cuda":
+            return torch.cuda.get_device_capability(device) >= (8, 0)
+    except (AttributeError, RuntimeError):
+        pass
+    return True
+
+
+def effective_precision(precision: str, device: torch.device, fallback: bool) -> tuple[str, str | None]:
+    """The Lightning precision a run uses on `device`, and why it differs from `precision` (None if it does not):
+    with `perf.bf16_fallback`, a bf16 precision on a device without native bf16 becomes 32-true."""
+    if fallback and str(precision).startswith("bf16") and not native_bf16(device):
+        return "32-true", (f"trainer.precision={precision} falls back to 32-true: this {device.type} has no native "
+                           f"bf16 arithmetic, so bf16 would be emulated and slower than fp32 (perf.bf16_fallback=false "
+                           f"forces bf16)")
+    return precision, None
 
 
 def adam_kwargs(perf: Any) -> dict[str, bool]:

@@ -166,7 +166,8 @@ class ResumableInterrupt:
 
 def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
     """The Lightning Trainer of a run. Built before anything is written, so that a bad accelerator, device count,
-    precision or strategy ends in one ConfigError and an untouched run folder."""
+    precision or strategy ends in one ConfigError and an untouched run folder. With `perf.bf16_fallback`, a bf16
+    precision on a device without fast bf16 becomes 32-true, in `cfg` too (`crl.perf.effective_precision`)."""
     import lightning as L
     from lightning.fabric.utilities.exceptions import MisconfigurationException
     from lightning.pytorch.callbacks import ModelCheckpoint
@@ -175,6 +176,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
     from crl.callbacks import GoalEvaluation, StepProgressBar
     from crl.checkpoint_io import AtomicCheckpointIO
     from crl.loggers import FlushMetricsAtCheckpoints, make_loggers
+    from crl.perf import effective_precision
 
     ckpt_dir = run_dir / "checkpoints"
     callbacks = [
@@ -190,18 +192,29 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
     if cfg.trainer.progress_bar:
         callbacks.append(StepProgressBar())
     t = cfg.trainer
-    try:
-        return L.Trainer(
-            max_steps=t.max_steps, max_time=t.max_time, accelerator=t.accelerator, devices=t.devices,
-            strategy=t.strategy, precision=t.precision, logger=make_loggers(cfg, run_dir), callbacks=callbacks,
-            default_root_dir=run_dir, val_check_interval=t.val_every, check_val_every_n_epoch=None,
-            limit_val_batches=cfg.data.val_batches, log_every_n_steps=t.log_every, num_sanity_val_steps=0,
-            enable_progress_bar=t.progress_bar, enable_model_summary=False, plugins=[AtomicCheckpointIO()],
-        )
-    except (MisconfigurationException, ValueError, TypeError, RuntimeError) as exc:
-        first = " ".join(str(exc).split())[:300]
-        raise ConfigError(f"trainer (accelerator={t.accelerator}, devices={t.devices}, strategy={t.strategy}, "
-                          f"precision={t.precision}): {first}") from exc
+
+    def construct():
+        try:
+            return L.Trainer(
+                max_steps=t.max_steps, max_time=t.max_time, accelerator=t.accelerator, devices=t.devices,
+                strategy=t.strategy, precision=t.precision, logger=make_loggers(cfg, run_dir), callbacks=callbacks,
+                default_root_dir=run_dir, val_check_interval=t.val_every, check_val_every_n_epoch=None,
+                limit_val_batches=cfg.data.val_batches, log_every_n_steps=t.log_every, num_sanity_val_steps=0,
+                enable_progress_bar=t.progress_bar, enable_model_summary=False, plugins=[AtomicCheckpointIO()],
+            )
+        except (MisconfigurationException, ValueError, TypeError, RuntimeError) as exc:
+            first = " ".join(str(exc).split())[:300]
+            raise ConfigError(f"trainer (accelerator={t.accelerator}, devices={t.devices}, strategy={t.strategy}, "
+                              f"precision={t.precision}): {first}") from exc
+
+    trainer = construct()
+    # the device is Lightning's choice (accelerator=auto): known only once a Trainer exists
+    precision, why = effective_precision(t.precision, trainer.strategy.root_device, cfg.perf.bf16_fallback)
+    if why:
+        print(why, flush=True)
+        t.precision = precision  # config.yaml and the checkpoint's hyperparameters record what ran
+        trainer = construct()
+    return trainer
 
 
 def record_provenance(run_dir: Path, argv: list[str]) -> None:

@@ -500,3 +500,27 @@ def test_hparams_rebuild_the_same_module():
     assert m.hparams.config == to_container(load_config(["experiment=smoke"])) | {"algo": m.hparams.config["algo"]}
     assert m.hparams.action_stats is None and m.hparams.state_stats is None
     assert rebuilt.state_dict().keys() == m.state_dict().keys()
+
+
+@pytest.mark.parametrize("precision, fast, fallback, expected", [
+    ("bf16-mixed", False, True, "32-true"),  # emulated bf16: fp32 instead
+    ("bf16-true", False, True, "32-true"),
+    ("bf16-mixed", True, True, "bf16-mixed"),  # a fast bf16 path: what was asked
+    ("bf16-mixed", False, False, "bf16-mixed"),  # perf.bf16_fallback=false forces bf16
+    ("32-true", False, True, "32-true"),
+    ("16-mixed", False, True, "16-mixed"),  # only bf16 falls back
+])
+def test_effective_precision_falls_back_only_from_bf16_without_a_fast_path(monkeypatch, precision, fast, fallback,
+                                                                            expected):
+    import crl.perf
+
+    monkeypatch.setattr(crl.perf, "native_bf16", lambda device: fast)
+    ran, why = crl.perf.effective_precision(precision, torch.device("cpu"), fallback)
+    assert ran == expected and (why is None) == (ran == precision)
+
+
+def test_native_bf16_reads_the_device():
+    import crl.perf
+
+    assert crl.perf.native_bf16(torch.device("cpu")) == torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    assert crl.perf.native_bf16(torch.device("meta"))  # cannot tell: what was asked runs

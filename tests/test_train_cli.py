@@ -317,3 +317,19 @@ def test_validation_metrics_are_averaged_over_the_processes_of_a_ddp_run(tmp_pat
     assert ranks[0]["own"] != pytest.approx(ranks[1]["own"])  # the two shards differ
     mean = (ranks[0]["own"] + ranks[1]["own"]) / 2
     assert ranks[0]["logged"] == pytest.approx(mean, rel=1e-5) and ranks[1]["logged"] == pytest.approx(mean, rel=1e-5)
+
+
+@pytest.mark.parametrize("fast_bf16, ran", [(False, "32-true"), (True, "bf16-mixed")])
+def test_perf_fast_trains_in_fp32_where_bf16_would_be_emulated(smoke_args, tmp_path, capsys, monkeypatch,
+                                                               fast_bf16, ran):
+    import crl.perf
+
+    monkeypatch.setattr(crl.perf, "native_bf16", lambda device: fast_bf16)
+    assert main([*smoke_args, "perf=fast", "trainer.max_steps=2"]) == 0
+    out = capsys.readouterr().out
+    assert f"precision {ran}" in out
+    assert ("falls back to 32-true: this cpu has no native bf16" in out) == (not fast_bf16)
+    config = (tmp_path / "run/config.yaml").read_text()
+    assert f"precision: {ran}" in config and "bf16_fallback: true" in config
+    hparams = torch.load(tmp_path / "run/checkpoints/last.ckpt", weights_only=True)["hyper_parameters"]
+    assert hparams["config"]["trainer"]["precision"] == ran  # what a resumed or evaluated run reads

@@ -6,4 +6,5 @@ perf:
   share_encodings: true
   channels_last: false
   compile: false
+  bf16_fallback: true  # where bf16 would be emulated (no AVX512 / AMX, a GPU before Ampere), train in fp32
   adam: fused

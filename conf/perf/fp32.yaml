@@ -5,4 +5,5 @@ perf:
   share_encodings: false
   channels_last: false
   compile: false
+  bf16_fallback: false
   adam: default

@@ -58,22 +58,26 @@ def _split(argv: list[str]) -> tuple[dict, list[str]]:
     return {k: given.get(k, a.default) for k, a in spec.items()}, rest
 
 
-def machine_speed() -> dict[str, float]:
-    """This machine's dense matmul throughput right now (2048^2, fp32 and bf16, GFLOP/s): printed beside every
-    timing, since shared machines change speed over hours (measured here: bf16 2.1 TFLOP/s one day, 0.7 another)."""
+def machine_speed(size: int = 1024, seconds: float = 0.25) -> dict[str, float]:
+    """This machine's dense matmul throughput right now (`size`^2, fp32 and bf16, GFLOP/s): printed beside every
+    timing, since shared machines change speed over hours (measured here: bf16 2.1 TFLOP/s one day, 0.7 another).
+    Each precision repeats for about `seconds` after one warm-up product: a CPU without fast bf16 runs a 2048^2 bf16
+    product at about 1 GFLOP/s, 17 s for one (hence 1024^2 by default; before, a fixed 13 products of 2048^2)."""
     import time
 
     import torch
 
-    out = {}
+    out = {"size": size}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-        a, b = torch.randn(2048, 2048, dtype=dtype), torch.randn(2048, 2048, dtype=dtype)
-        for _ in range(3):
-            a @ b
+        a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
         start = time.perf_counter()
-        for _ in range(10):
+        a @ b
+        warm = time.perf_counter() - start
+        repeats = max(1, min(10, int(seconds / max(warm, 1e-6))))
+        start = time.perf_counter()
+        for _ in range(repeats):
             a @ b
-        out[f"matmul_{name}_gflops"] = 2 * 2048**3 * 10 / (time.perf_counter() - start) / 1e9
+        out[f"matmul_{name}_gflops"] = 2 * size**3 * repeats / (time.perf_counter() - start) / 1e9
     return out
 
 
@@ -153,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     speed = machine_speed()
-    print(f"machine: matmul 2048^2 fp32 {speed['matmul_fp32_gflops']:.0f} GFLOP/s, bf16 "
+    print(f"machine: matmul {speed['size']}^2 fp32 {speed['matmul_fp32_gflops']:.0f} GFLOP/s, bf16 "
           f"{speed['matmul_bf16_gflops']:.0f} GFLOP/s")
     if own["bench.out"]:
         own["bench.out"].write_text(json.dumps({"result": result, "machine": speed}, indent=1, default=str))
