@@ -213,7 +213,7 @@ class PerfConfig:
     adam: AdamImpl = doc(AdamImpl.default, "Adam implementation: default, foreach or fused")
     threads: int | None = doc(None, "torch intra-op threads; null = torch's default (one per core)")
     bf16_fallback: bool = doc(False, "train in 32-true instead of a bf16 trainer.precision on a device without "
-                              "native bf16 arithmetic (a CPU without AVX512/AMX, a GPU before Ampere), where bf16 "
+                              "a fast bf16 path (a CPU without AVX512/AMX, a GPU before Ampere), where bf16 "
                               "is emulated and several times slower than fp32")
 
 

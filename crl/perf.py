@@ -12,9 +12,9 @@ every piece that measured faster; docs/performance.md has the table):
   their parameter names.
 - `perf.adam`: `default`, `foreach` (one kernel per group of tensors) or `fused` Adam.
 - `perf.threads`: torch's intra-op threads (null: torch's default, one per core).
-- `perf.bf16_fallback`: a bf16 precision becomes fp32 on a device without native bf16 arithmetic
-  (`effective_precision`). There bf16 is emulated: measured on a 2-core AVX2 CPU, a bf16 MLP step is about 7x
-  and a bf16 convolution step about 20x slower than fp32 (docs/performance.md), so `perf=fast` would be the slow path.
+- `perf.bf16_fallback`: a bf16 precision becomes fp32 on a device without a fast bf16 path
+  (`effective_precision`). There bf16 is emulated: on a 2-core AVX2 CPU the default experiment's step ran 16x
+  slower in bf16 than in fp32 (docs/performance.md), so `perf=fast` would have been the slow path.
 """
 
 from __future__ import annotations
@@ -50,11 +50,11 @@ def native_bf16(device: torch.device) -> bool:
 
 def effective_precision(precision: str, device: torch.device, fallback: bool) -> tuple[str, str | None]:
     """The Lightning precision a run uses on `device`, and why it differs from `precision` (None if it does not):
-    with `perf.bf16_fallback`, a bf16 precision on a device without native bf16 becomes 32-true."""
+    with `perf.bf16_fallback`, a bf16 precision on a device without a fast bf16 path becomes 32-true."""
     if fallback and str(precision).startswith("bf16") and not native_bf16(device):
-        return "32-true", (f"trainer.precision={precision} falls back to 32-true: this {device.type} has no native "
-                           f"bf16 arithmetic, so bf16 would be emulated and slower than fp32 (perf.bf16_fallback=false "
-                           f"forces bf16)")
+        return "32-true", (f"trainer.precision={precision} falls back to 32-true: the {device.type} device has no "
+                           f"fast bf16 path, so bf16 would be emulated, many times slower than fp32 "
+                           f"(perf.bf16_fallback=false forces bf16)")
     return precision, None
 
 

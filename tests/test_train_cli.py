@@ -328,7 +328,7 @@ def test_perf_fast_trains_in_fp32_where_bf16_would_be_emulated(smoke_args, tmp_p
     assert main([*smoke_args, "perf=fast", "trainer.max_steps=2"]) == 0
     out = capsys.readouterr().out
     assert f"precision {ran}" in out
-    assert ("falls back to 32-true: this cpu has no native bf16" in out) == (not fast_bf16)
+    assert ("falls back to 32-true: the cpu device has no fast bf16 path" in out) == (not fast_bf16)
     config = (tmp_path / "run/config.yaml").read_text()
     assert f"precision: {ran}" in config and "bf16_fallback: true" in config
     hparams = torch.load(tmp_path / "run/checkpoints/last.ckpt", weights_only=True)["hyper_parameters"]
