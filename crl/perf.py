@@ -58,6 +58,19 @@ def effective_precision(precision: str, device: torch.device, fallback: bool) ->
     return precision, None
 
 
+def build_at_effective_precision(cfg: Any, construct):
+    """`construct()` (a Lightning Trainer built from `cfg.trainer.precision`), rebuilt at 32-true when
+    `effective_precision` says so for the device Lightning chose; `cfg` then records the precision that runs. The
+    device is Lightning's choice (accelerator=auto), known only once a Trainer exists."""
+    trainer = construct()
+    precision, why = effective_precision(cfg.trainer.precision, trainer.strategy.root_device, cfg.perf.bf16_fallback)
+    if why:
+        print(why, flush=True)
+        cfg.trainer.precision = precision
+        trainer = construct()
+    return trainer
+
+
 def adam_kwargs(perf: Any) -> dict[str, bool]:
     impl = getattr(perf.adam, "value", perf.adam)
     if impl == "fused":

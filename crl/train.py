@@ -176,7 +176,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
     from crl.callbacks import GoalEvaluation, StepProgressBar
     from crl.checkpoint_io import AtomicCheckpointIO
     from crl.loggers import FlushMetricsAtCheckpoints, make_loggers
-    from crl.perf import effective_precision
+    from crl.perf import build_at_effective_precision
 
     ckpt_dir = run_dir / "checkpoints"
     callbacks = [
@@ -207,14 +207,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
             raise ConfigError(f"trainer (accelerator={t.accelerator}, devices={t.devices}, strategy={t.strategy}, "
                               f"precision={t.precision}): {first}") from exc
 
-    trainer = construct()
-    # the device is Lightning's choice (accelerator=auto): known only once a Trainer exists
-    precision, why = effective_precision(t.precision, trainer.strategy.root_device, cfg.perf.bf16_fallback)
-    if why:
-        print(why, flush=True)
-        t.precision = precision  # config.yaml and the checkpoint's hyperparameters record what ran
-        trainer = construct()
-    return trainer
+    return build_at_effective_precision(cfg, construct)  # config.yaml and the checkpoint record what ran
 
 
 def record_provenance(run_dir: Path, argv: list[str]) -> None:

@@ -46,7 +46,7 @@ def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, f
     from crl.data.datamodule import GoalDataModule
     from crl.loggers import quiet_lightning
     from crl.module import StableCRL
-    from crl.perf import apply_thread_settings, effective_precision
+    from crl.perf import apply_thread_settings, build_at_effective_precision
 
     quiet_lightning()
 
@@ -73,12 +73,8 @@ def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, f
                          precision=cfg.trainer.precision, logger=False, callbacks=[timer], enable_checkpointing=False,
                          enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
 
-    trainer = construct()
-    precision, why = effective_precision(cfg.trainer.precision, trainer.strategy.root_device, cfg.perf.bf16_fallback)
-    if why:  # time what `crl.train` would run here; the reference step then runs at the same precision
-        print(why, flush=True)
-        cfg.trainer.precision = precision
-        trainer = construct()
+    # time what `crl.train` would run here; the reference step then runs at the precision this one ran at
+    trainer = build_at_effective_precision(cfg, construct)
     trainer.fit(module, datamodule=dm)
     starts, ends = np.array(timer.starts), np.array(timer.ends)
     per_step = np.diff(starts)[warmup:warmup + steps]  # start to next start: everything a step costs
