@@ -8,6 +8,11 @@ import pytest
 
 from crl.train import main
 
+# Two goals of twenty above random, which reaches none on `reach`. Which goals a policy reaches varies with the CPU's
+# float kernels: 0.30 or more on an Intel machine with AMX, 0.20 on a 2-core AMD EPYC (0.15 and 0.45 there after 3000
+# steps at seeds 0 and 1), so a margin of 0.3 failed on a correct build.
+MARGIN_OVER_RANDOM = 0.1
+
 SHORT = ["trainer.max_steps=300", "trainer.val_every=1000", "trainer.progress_bar=false", "eval.num_goals=20",
          "eval.videos=0", "logger=none"]
 
@@ -22,10 +27,7 @@ def test_stable_crl_beats_random_on_reach(tmp_path):
     run = tmp_path / "run"
     assert main([*SHORT, f"run_dir={run}", f"data.cache_dir={tmp_path / 'cache'}"]) == 0
     report = json.loads((run / "eval.json").read_text())
-    # Two goals of twenty above random, which reaches none. Which goals a policy reaches varies with the CPU's float
-    # kernels: 0.30 or more on an Intel machine with AMX, 0.20 on a 2-core AMD EPYC (0.15 and 0.45 there after 3000
-    # steps at seeds 0 and 1), so a margin of 0.3 failed on a correct build.
-    assert report["success_rate"] >= report["random_policy"]["success_rate"] + 0.1
+    assert report["success_rate"] >= report["random_policy"]["success_rate"] + MARGIN_OVER_RANDOM
 
 
 @pytest.mark.slow
@@ -47,10 +49,7 @@ def test_stable_crl_from_states_separates_futures_and_beats_random_on_reach(tmp_
                  "task.horizon=30", "task.num_eval_goals=20", "eval.actions=mean", "eval.workers=1", "eval.videos=0",
                  "logger=none", f"run_dir={run}", f"data.cache_dir={tmp_path / 'cache'}"]) == 0
     report = json.loads((run / "eval.json").read_text())
-    # Two goals of twenty above random, which reaches none. Which goals a policy reaches varies with the CPU's float
-    # kernels: 0.30 or more on an Intel machine with AMX, 0.20 on a 2-core AMD EPYC (0.15 and 0.45 there after 3000
-    # steps at seeds 0 and 1), so a margin of 0.3 failed on a correct build.
-    assert report["success_rate"] >= report["random_policy"]["success_rate"] + 0.1
+    assert report["success_rate"] >= report["random_policy"]["success_rate"] + MARGIN_OVER_RANDOM
     with open(run / "metrics.csv", newline="") as f:
         val = [r for r in csv.DictReader(f) if r.get("val/critic/categorical_accuracy")][-1]
     assert float(val["val/critic/categorical_accuracy"]) > 5 / 128  # five times chance

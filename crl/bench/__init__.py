@@ -62,7 +62,7 @@ def machine_speed(size: int = 1024, seconds: float = 0.25) -> dict[str, float]:
     """This machine's dense matmul throughput right now (`size`^2, fp32 and bf16, GFLOP/s): printed beside every
     timing, since shared machines change speed over hours (measured here: bf16 2.1 TFLOP/s one day, 0.7 another).
     Each precision repeats for about `seconds` after one warm-up product: a CPU without fast bf16 runs a 2048^2 bf16
-    product at about 1 GFLOP/s, 17 s for one (hence 1024^2 by default; before, a fixed 13 products of 2048^2)."""
+    product at about 1 GFLOP/s, 17 s for one, hence 1024^2 by default."""
     import time
 
     import torch
