@@ -314,6 +314,7 @@ def test_lerobot_video_problems_are_one_error_naming_the_file(tmp_path):
                                            r"'video_path' is missing"):
         import_lerobot(tmp_path / "ds", tmp_path / "p", image="observation.image")
     assert not (tmp_path / "p").exists()
+    assert not list(tmp_path.glob(".p.tmp-*")), "a failed import leaves its partial copy behind"
 
 
 def test_lerobot_states_alone_video_features_and_missing_ones(tmp_path, capsys):

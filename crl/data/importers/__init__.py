@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crl.data.format import open_dataset
+from crl.data.format import DatasetError, DatasetWriter, open_dataset
 
 
 def existing_import(out: Path, settings: dict, overwrite: bool, key: str = "import",
@@ -36,16 +36,64 @@ def print_report(out: Path, src: Path, report: dict, summary: str, name: str = "
     return 0
 
 
-def widen_action_range(report: dict, actions: np.ndarray) -> None:
-    """Grow `report["action_low"]` / `["action_high"]` (None at first) to cover `actions` (T, A): the importers take
-    the data's own range as the action bounds."""
-    lo, hi = actions.min(0), actions.max(0)
-    report["action_low"] = lo if report["action_low"] is None else np.minimum(report["action_low"], lo)
-    report["action_high"] = hi if report["action_high"] is None else np.maximum(report["action_high"], hi)
+class EpisodeImport:
+    """The dataset an importer writes, episode by episode, and the report it prints.
 
+    The writer opens at the first episode kept, which gives the shapes; the action space written is the range of the
+    data's own actions; the report is stored under `collection["import"]`, which makes a second run with the same
+    settings a no-op (`existing_import`). Nothing appears under `out` unless `finish` is reached: an error inside
+    the `with` block aborts the partial copy.
 
-def finish_action_range(report: dict, writer) -> None:
-    """The range as plain lists in the report and as the written dataset's action space."""
-    report["action_low"], report["action_high"] = (np.asarray(report[k]).tolist() for k in ("action_low",
-                                                                                               "action_high"))
-    writer.meta["action_space"] = {"low": report["action_low"], "high": report["action_high"]}
+        with EpisodeImport(out, task, settings, overwrite) as dataset:
+            for ...:
+                dataset.skip(episode=e, reason="...")  # or
+                dataset.add(frames, states, actions)
+            dataset.finish(if_empty=f"src: {src}: no readable episode")
+        return dataset.report
+    """
+
+    def __init__(self, out: Path, task: str, settings: dict, overwrite: bool):
+        self.out, self.task, self.settings, self.overwrite = out, task, settings, overwrite
+        self.report: dict = {"episodes": 0, "frames": 0, "skipped": [], "action_low": None, "action_high": None}
+        self.writer: DatasetWriter | None = None
+
+    def skip(self, **entry) -> None:
+        """An episode left out, with its name and the reason (printed by `print_report`)."""
+        self.report["skipped"].append(entry)
+
+    def add(self, frames: np.ndarray, states: np.ndarray, actions: np.ndarray) -> None:
+        """One episode: T frames and states, and T actions, or T - 1 when the last frame has none (the format then
+        stores zeros there, an action no transition uses)."""
+        if self.writer is None:
+            self.writer = DatasetWriter(self.out, task=self.task, image_size=frames.shape[1:3],
+                                        state_dim=states.shape[1], action_low=actions.min(0),
+                                        action_high=actions.max(0), collection=self.settings,
+                                        overwrite=self.overwrite)
+        lo, hi = actions.min(0), actions.max(0)
+        r = self.report
+        r["action_low"] = lo if r["action_low"] is None else np.minimum(r["action_low"], lo)
+        r["action_high"] = hi if r["action_high"] is None else np.maximum(r["action_high"], hi)
+        if len(actions) == len(states) - 1:
+            actions = np.concatenate([actions, np.zeros((1, actions.shape[1]), actions.dtype)])
+        self.writer.add_episode(image=frames, state=states.astype(np.float32), action=actions.astype(np.float32))
+        r["episodes"] += 1
+        r["frames"] += len(states)
+
+    def finish(self, if_empty: str) -> None:
+        """Publish the dataset, its action space the range seen; DatasetError(`if_empty`) when no episode was kept."""
+        if self.writer is None:
+            raise DatasetError(if_empty)
+        r = self.report
+        r["action_low"], r["action_high"] = (np.asarray(r[k]).tolist() for k in ("action_low", "action_high"))
+        self.writer.meta["action_space"] = {"low": r["action_low"], "high": r["action_high"]}
+        self.writer.meta["collection"]["import"] = r
+        self.writer.close()
+        self.writer = None
+
+    def __enter__(self) -> EpisodeImport:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self.writer is not None:  # not finished: an error, or `finish` never called
+            self.writer.abort()
+            self.writer = None

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from crl.cli import Arg, Tool
-from crl.data.format import DatasetError, DatasetWriter
-from crl.data.importers import existing_import, finish_action_range, print_report, widen_action_range
+from crl.data.format import DatasetError
+from crl.data.importers import EpisodeImport, existing_import, print_report
 
 CLI = Tool("python -m crl.data.importers.lerobot", "A LeRobot dataset folder (parquet frames, embedded images or "
            "mp4 videos) into "
@@ -208,9 +208,7 @@ def import_lerobot(src: str | Path, out: str | Path, state: str = "observation.s
         if current is not None:
             yield current, parts
 
-    report = {"episodes": 0, "frames": 0, "skipped": [], "action_low": None, "action_high": None}
-    writer = None
-    try:
+    with EpisodeImport(out, task, settings, overwrite) as dataset:
         for e, parts in episodes():
             where = f"{parts[0][0]} (episode {e})"
             order = np.concatenate([np.asarray(rows["frame_index"]) for _, rows in parts]).argsort(kind="stable")
@@ -219,7 +217,7 @@ def import_lerobot(src: str | Path, out: str | Path, state: str = "observation.s
             states = states.reshape(len(states), -1).astype(np.float32)[order]
             actions = actions.reshape(len(actions), -1).astype(np.float32)[order]
             if len(states) < 2:
-                report["skipped"].append({"episode": int(e), "reason": f"{len(states)} frame (need at least 2)"})
+                dataset.skip(episode=int(e), reason=f"{len(states)} frame (need at least 2)")
                 continue
             if videos:
                 path, start = videos.source(int(e))
@@ -233,24 +231,9 @@ def import_lerobot(src: str | Path, out: str | Path, state: str = "observation.s
             if image and frames.shape[1] != frames.shape[2]:
                 raise DatasetError(f"{where}: '{image}' frames are {frames.shape[1]}x{frames.shape[2]}; pass "
                                    "image_size= to resize them to a square")
-            if writer is None:
-                writer = DatasetWriter(out, task=task, image_size=frames.shape[1], state_dim=states.shape[1],
-                                       action_low=-np.ones(actions.shape[1]), action_high=np.ones(actions.shape[1]),
-                                       collection=settings, overwrite=overwrite)
-            writer.add_episode(image=frames, state=states, action=actions)
-            widen_action_range(report, actions)
-            report["episodes"] += 1
-            report["frames"] += len(states)
-        if writer is None:
-            raise DatasetError(f"src: {src}: no episode of at least 2 frames")
-        finish_action_range(report, writer)
-        writer.meta["collection"]["import"] = report
-        writer.close()
-    except BaseException:
-        if writer is not None:
-            writer.abort()
-        raise
-    return report
+            dataset.add(frames, states, actions)
+        dataset.finish(if_empty=f"src: {src}: no episode of at least 2 frames")
+    return dataset.report
 
 
 def main(argv: list[str] | None = None) -> int:

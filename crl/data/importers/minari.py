@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from crl.cli import Arg, Tool
-from crl.data.format import DatasetError, DatasetWriter
-from crl.data.importers import existing_import, finish_action_range, print_report, widen_action_range
+from crl.data.format import DatasetError
+from crl.data.importers import EpisodeImport, existing_import, print_report
 
 CLI = Tool("python -m crl.data.importers.minari", "A Minari dataset (its folder or its main_data.hdf5) into the "
            "project's dataset format: atomic, idempotent, with a report of what was skipped and why.", {
@@ -87,9 +87,7 @@ def import_minari(src: str | Path, out: str | Path, state: str = "observation", 
                        if n.split("_")[1].isdigit() else -1)
         if not names:
             raise DatasetError(f"src: {file} holds no episode_<id> groups (a Minari main_data.hdf5 does)")
-        report = {"episodes": 0, "frames": 0, "skipped": [], "action_low": None, "action_high": None}
-        writer = None  # opened at the first readable episode, which gives the shapes
-        try:
+        with EpisodeImport(out, task, settings, overwrite) as dataset:
             for name in names:
                 group = h5[name]
                 if "actions" not in group:
@@ -99,36 +97,19 @@ def import_minari(src: str | Path, out: str | Path, state: str = "observation", 
                 frames = _observation(group, name, [image], file)[0] if image else None
                 steps = len(actions)
                 if len(states) != steps + 1 or (frames is not None and len(frames) != steps + 1):
-                    report["skipped"].append({"episode": name, "reason": f"{len(states)} observations for {steps} "
-                                                                         "actions (expected one more)"})
+                    dataset.skip(episode=name, reason=f"{len(states)} observations for {steps} actions (expected "
+                                                      "one more)")
                     continue
                 if frames is not None and (frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[3] != 3):
                     raise DatasetError(f"{file}: {name}/observations/{image} is {frames.dtype} {frames.shape}; "
                                        "expected uint8 (T + 1, H, W, 3) frames")
                 if steps < 1:
-                    report["skipped"].append({"episode": name, "reason": "no steps"})
+                    dataset.skip(episode=name, reason="no steps")
                     continue
-                frames = frames if image else np.zeros((len(states), 0, 0, 3), np.uint8)
-                if writer is None:
-                    writer = DatasetWriter(out, task=task, image_size=frames.shape[1], state_dim=states.shape[1],
-                                           action_low=actions.min(0), action_high=actions.max(0),
-                                           collection=settings, overwrite=overwrite)
-                writer.add_episode(image=frames, state=states.astype(np.float32),
-                                   action=np.concatenate([actions, np.zeros((1, actions.shape[1]), np.float32)]))
-                widen_action_range(report, actions)
-                report["episodes"] += 1
-                report["frames"] += len(states)
-            if writer is None:
-                raise DatasetError(f"src: {file}: no episode could be read: "
-                                   + "; ".join(s["reason"] for s in report["skipped"][:3]))
-            finish_action_range(report, writer)
-            writer.meta["collection"]["import"] = report
-            writer.close()
-        except BaseException:
-            if writer is not None:
-                writer.abort()
-            raise
-    return report
+                dataset.add(frames if image else np.zeros((len(states), 0, 0, 3), np.uint8), states, actions)
+            dataset.finish(if_empty=f"src: {file}: no episode could be read: "
+                           + "; ".join(s["reason"] for s in dataset.report["skipped"][:3]))
+    return dataset.report
 
 
 def main(argv: list[str] | None = None) -> int:
