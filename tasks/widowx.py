@@ -59,7 +59,10 @@ def arm_mjcf(base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0), kp: float =
             return _gripper()
         body, offset, joint, axis, (lo, hi) = _CHAIN[i]
         geom = _LINK_GEOMS.get(body, "")
-        return (f'<body name="{body}" pos="{offset[0]} {offset[1]} {offset[2]}" gravcomp="1">'
+        # childclass: the links' geoms take the "arm" class too, so they collide with nothing (their own geoms
+        # named no class, fell back to the scene's defaults, and touched the table with a contact MuJoCo cannot
+        # regularise: the upper arm's reference inverse weight is 0, and the arm blew up)
+        return (f'<body name="{body}" pos="{offset[0]} {offset[1]} {offset[2]}" gravcomp="1" childclass="arm">'
                 f'<inertial pos="0 0 0" mass=".2" diaginertia="4e-4 4e-4 4e-4"/>'
                 f'<joint name="{joint}" axis="{axis}" range="{lo} {hi}" class="arm"/>{geom}{chain(i + 1)}</body>')
 

@@ -91,3 +91,40 @@ def test_gripper_is_absolute(scene):
     assert scene.arm.gripper_opening() > 0.95
     state = scene.arm.full_state()
     assert state.shape == (7,) and state[6] > 0.95
+
+
+def test_only_the_gripper_collides_the_links_do_not(scene):
+    """The arm's links pass through the table, the objects and each other; only the palm and the finger pads touch
+    the scene. A link touching the table made a contact MuJoCo could not regularise (the upper arm's reference
+    inverse weight is 0, its centre of mass being on the shoulder axis at zero joints) and the arm blew up."""
+    import mujoco
+
+    m = scene.model
+    bodies = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b): b for b in range(m.nbody)}
+    for name in ("shoulder_link", "upper_arm_link", "upper_forearm_link", "lower_forearm_link", "wrist_link"):
+        geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == bodies[name]]
+        assert geoms and all(m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0 for g in geoms), name
+    gripper = [g for g in range(m.ngeom) if m.geom_bodyid[g] in
+               {bodies[b] for b in ("gripper_link", "left_finger_link", "right_finger_link")}]
+    assert len(gripper) == 3 and all(m.geom_contype[g] == 2 for g in gripper)
+
+
+def test_random_bridge_actions_never_make_the_simulation_unstable():
+    """Uniform 7-D Bridge actions, rotations included, fold the arm down onto the table: the episode of evaluation
+    goal 28 did so at step 75, where the simulation diverged (MuJoCo's bad-QACC warning) and reset itself."""
+    import mujoco
+
+    from crl.evaluate import goal_rng
+    from real_eval.bridge_task import BridgeSimEnv
+
+    env = BridgeSimEnv(obs="state", num_eval_goals=29)
+    try:
+        env.reset(seed=28, options={"goal_index": 28})
+        rng = goal_rng(0, 28)
+        for _ in range(80):
+            env.step(rng.uniform(env.action_space.low, env.action_space.high))
+        data = env.scene.data
+        assert data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0
+        assert np.abs(data.qvel).max() < 50.0
+    finally:
+        env.close()
