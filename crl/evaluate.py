@@ -316,10 +316,6 @@ def main(argv: list[str] | None = None) -> int:
         if asked and _value(cfg.eval.actions) != "mean" and not policy.can_sample:
             raise ConfigError(f"eval.actions={_value(cfg.eval.actions)}: {args['ckpt']} was exported for mean "
                               "actions only; use eval.actions=mean or re-export with sample=true")
-        if "perf" in cfg:  # the threads the run trained with (or an override), as crl.train evaluates it
-            from crl.perf import apply_thread_settings
-
-            apply_thread_settings(cfg.perf)
         report = evaluate(policy, cfg.task, cfg.eval)
     except (ConfigError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -288,17 +288,6 @@ def test_runs_side_by_side_share_the_cores_unless_the_user_chose_threads():
     assert resources_per_job(4, [], cores=2) == ["perf.threads=1", "eval.workers=1"]  # never below one
 
 
-def test_an_evaluation_of_borrowed_weights_gets_the_suites_eval_settings_and_share_of_the_cores(tmp_path):
-    from crl.bench.suites import SUITES, evaluation_command, plan
-
-    runs = plan(SUITES["comparison"], "state", 1, tmp_path, ["drawer", "pick_place_table"], ["gcbc"])
-    trainer, run = runs[0], runs[1]
-    args = evaluation_command(run, trainer, "state", ["perf.threads=1", "eval.workers=1", "trainer.max_steps=5"])
-    assert args[:2] == [f"ckpt={trainer.folder / 'checkpoints' / 'last.ckpt'}", f"out={run.folder}"]
-    assert "task.name=pick_place_table" in args and "perf.threads=1" in args and "eval.workers=1" in args
-    assert not any(a.startswith("trainer.") for a in args)  # training settings are the checkpoint's
-
-
 def test_bad_suite_arguments_name_the_key(capsys):
     from crl.bench import main
 

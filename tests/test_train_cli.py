@@ -148,28 +148,6 @@ def test_evaluate_cli_on_a_checkpoint(smoke_args, tmp_path, capsys):
     assert "already exists" in capsys.readouterr().err
 
 
-def test_evaluate_cli_runs_on_the_threads_the_run_trained_with(smoke_args, tmp_path, monkeypatch):
-    """`perf.threads` holds for a checkpoint's evaluation as for its training: two suite evaluations side by side on
-    2 cores each took torch's default of one thread per core, and oversubscribed the machine."""
-    import crl.evaluate
-    from crl.evaluate import main as evaluate_main
-
-    assert main([*smoke_args, "trainer.max_steps=2", "perf.threads=1"]) == 0
-    seen = []
-    monkeypatch.setattr(crl.evaluate, "evaluate", lambda *a, **k: seen.append(torch.get_num_threads()) or
-                        {"task": "reach", "success_rate": 0.0, "num_goals": 0, "_videos": {}})
-    before = torch.get_num_threads()
-    try:
-        torch.set_num_threads(2)
-        ckpt = tmp_path / "run/checkpoints/last.ckpt"
-        assert evaluate_main([f"ckpt={ckpt}", f"out={tmp_path / 'e1'}"]) == 0  # the checkpoint's setting
-        torch.set_num_threads(2)
-        assert evaluate_main([f"ckpt={ckpt}", f"out={tmp_path / 'e2'}", "perf.threads=2"]) == 0  # an override
-    finally:
-        torch.set_num_threads(before)
-    assert seen == [1, 2]
-
-
 def test_the_random_policy_alone_gets_what_it_gets_beside_a_trained_policy(smoke_args, tmp_path, capsys):
     """`policy=random` evaluates the uniform-random floor on the goals a training config evaluates on, without a
     checkpoint: the same rollouts as the `random_policy` entry of that training's own evaluation."""

@@ -194,13 +194,12 @@ def shared_trainings(runs: list[Run], preset: str, extra: list[str]) -> dict[Run
 
 def evaluation_command(run: Run, trainer: Run, preset: str, extra: list[str]) -> list[str]:
     """The `crl.evaluate` arguments that evaluate `trainer`'s final weights on `run`'s task into `run`'s folder
-    (with the suite's `eval.` settings, which the checkpoint's may predate, and its share of the cores)."""
+    (with the suite's `eval.` settings: the checkpoint's may predate them)."""
     from crl.config import load_config, to_container
 
     task = to_container(load_config(run_overrides(run, preset, extra)))["task"]
     return [f"ckpt={trainer.folder / 'checkpoints' / 'last.ckpt'}", f"out={run.folder}",
-            *[f"task.{key}={task[key]}" for key in EVAL_ONLY_TASK_KEYS],
-            *[a for a in extra if a.startswith(("eval.", "perf.threads="))]]
+            *[f"task.{key}={task[key]}" for key in EVAL_ONLY_TASK_KEYS], *[a for a in extra if a.startswith("eval.")]]
 
 
 def claim_folder(folder: Path, settings: dict, overwrite: bool, log=print) -> None:
