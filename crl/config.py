@@ -200,7 +200,7 @@ class EvalConfig:
     videos: int = doc(3, "rollout videos written at the end")
     batch_envs: int = doc(10, "environments stepped in lockstep, so the policy runs on batches")
     workers: int = doc(2, "processes that share the evaluation goals (1 = in the training process); outcomes do not "
-                          "depend on it")
+                          "depend on it while each process's batches keep 4 rows or more (crl/evaluate.py)")
     random_baseline: bool = doc(True, "also evaluate a uniform-random policy on the same goals")
     seed: int = doc(0, "seed of evaluation resets and action sampling")
 

@@ -3,6 +3,13 @@
     python -m crl.evaluate ckpt=runs/r1/checkpoints/last.ckpt [eval.num_goals=10] [out=eval.json]
 
 Rollouts run `eval.batch_envs` environments in lockstep so the policy is called on batches.
+
+Reproducibility: a rollout amplifies a last-bit difference in one action into another trajectory, so an outcome is
+only as reproducible as the policy's arithmetic. The policy runs on one torch thread during rollouts: with two, a
+(256, 2) MLP on a batch of 10 states gave other actions in their last bits, and 1 of 50 goals another outcome (a
+checkpoint evaluated on `push_block_open_drawer`: 0.04 on one thread, 0.02 on two). Batches of different sizes can
+round differently too (on a 2-core AMD EPYC, batches of 1-3 rows against 4 or more); goals split over
+`eval.workers` keep batches of `eval.batch_envs // workers` rows.
 """
 
 from __future__ import annotations
@@ -10,6 +17,7 @@ from __future__ import annotations
 import inspect
 import json
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,6 +75,29 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
     The policy sees `obs[observation]` and `obs["goal_" + observation]` ("image" unless the policy says otherwise);
     recorded goals keep their (observation image | goal image) frames when the environment renders images. Goal
     k's reset is seeded with seed + k and its action noise comes from `goal_rng(seed, k)`."""
+    with one_torch_thread():
+        return _rollout(policy, envs, goal_indices, seed, record, observation)
+
+
+@contextmanager
+def one_torch_thread():
+    """torch on one intra-op thread for the block, then as before (see the module docstring: outcomes then do not
+    depend on the machine's cores or `perf.threads`, and evaluations side by side do not oversubscribe them).
+    Nothing to do where torch is not loaded, as for the random policy."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record: set[int],
+             observation: str | None) -> EvalResult:
     key = observation or getattr(policy, "observation", "image")
     per_goal_noise = "rngs" in inspect.signature(policy.select_action).parameters  # else the policy's own stream
     success: list[bool] = []
@@ -100,10 +131,7 @@ def rollout(policy: Any, envs: list, goal_indices: list[int], seed: int, record:
 
 def _rollout_in_worker(task_cfg: DictConfig, num_envs: int, policy: Any, goals: list[int], seed: int,
                        record: set[int]) -> EvalResult:
-    """One worker process's share of an evaluation: its own environments, one torch thread."""
-    import torch
-
-    torch.set_num_threads(1)
+    """One worker process's share of an evaluation: its own environments."""
     task = load_task(task_cfg)
     envs = [task.make_env(task_cfg) for _ in range(num_envs)]
     try:

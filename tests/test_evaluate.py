@@ -93,3 +93,24 @@ def test_outcomes_do_not_depend_on_batching_or_on_the_number_of_worker_processes
     results = [rollout(NoisyWalker(), [LineEnv() for _ in range(n)], goals, seed=3).success for n in (1, 2, 7)]
     assert results[0] == results[1] == results[2]
     assert 0 < sum(results[0]) < len(goals)  # the noise matters, so the equality is informative
+
+
+def test_the_policy_runs_on_one_torch_thread_during_a_rollout_and_the_setting_comes_back():
+    """Two threads round a batch's matmuls differently from one, and a rollout turns that into other outcomes, so
+    every rollout runs its policy on one thread, whatever `perf.threads` the process has."""
+    import torch
+
+    class ThreadWatcher(ScriptedPolicy):
+        def select_action(self, obs, goal):
+            self.calls.append(torch.get_num_threads())
+            return super().select_action(obs, goal)[:, :2]
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        policy = ThreadWatcher()
+        rollout(policy, [LineEnv(), LineEnv()], [0, 1, 2], seed=0)
+        assert set(policy.calls[0::2]) == {1}  # ScriptedPolicy appends the batch size after each thread count
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
