@@ -64,7 +64,7 @@ class EvalResult:
 
 def goal_rng(seed: int, k: int) -> np.random.Generator:
     """The random stream of evaluation goal k's episode (its action noise): a function of (seed, k) alone, so a
-    goal's outcome does not depend on how goals are batched over environments and worker processes."""
+    goal's noise does not depend on how goals are batched over environments and worker processes."""
     return np.random.default_rng([seed, 104729, k])
 
 

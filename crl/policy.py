@@ -102,7 +102,7 @@ class BasePolicy(ABC):
 
     def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list | None = None) -> np.ndarray:
         """Actions for one observation/goal pair or a batch. `rngs`, one numpy generator per row, draws each row's
-        action noise from its own stream (evaluation uses this so outcomes do not depend on batching); without
+        action noise from its own stream (evaluation uses this so the noise does not depend on batching); without
         it the noise comes from the policy's own generator (`reset(seed)`)."""
         obs, goal = np.asarray(obs), np.asarray(goal)
         single = obs.ndim == len(self.obs_shape)
