@@ -279,6 +279,23 @@ def test_a_terminated_suite_stops_its_runs_keeps_their_time_and_says_how_to_cont
     assert (run / "checkpoints" / "interrupted.ckpt").is_file()  # stopped by SIGTERM, it saved where it was
 
 
+def test_the_eta_counts_each_kind_at_its_mean_and_says_when_it_is_only_a_lower_bound():
+    from crl.bench.suites import eta
+
+    minute = 60.0
+    durations = {"random": [1 * minute, 3 * minute], "train": [], "evaluate": []}
+    # two trainings and a random evaluation pending, two at a time; no training has finished, so each is
+    # counted at the shortest mean known (random's 2 min): (2 + 2 + 2) / 2 = 3 min, and the line says so
+    assert eta(["train", "train", "random"], durations, jobs=2) == (
+        "ETA at least 3 min (no training has finished yet)")
+    durations["train"] = [40 * minute]
+    assert eta(["train", "train", "random"], durations, jobs=2) == "ETA 41 min"  # (40 + 40 + 2) / 2
+    assert eta(["evaluate"], durations, jobs=1) == (
+        "ETA at least 2 min (no borrowed-weights evaluation has finished yet)")
+    assert eta([], durations, jobs=2) == "ETA 0 min"
+    assert eta(["train"], {"random": [], "train": [], "evaluate": []}, jobs=1) == "ETA unknown"
+
+
 def test_runs_side_by_side_share_the_cores_unless_the_user_chose_threads():
     from crl.bench.suites import resources_per_job
 

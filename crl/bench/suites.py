@@ -314,11 +314,6 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
             return ["crl.evaluate", *evaluation_command(run, source[run], preset, [*extra, *shared])]
         return ["crl.train", *command(run, preset, [*extra, *shared])]
 
-    def eta() -> float:  # each job still to run or running at the mean time of its kind so far
-        every = [d for ds in durations.values() for d in ds]
-        mean = {k: sum(ds) / len(ds) if ds else sum(every) / len(every) for k, ds in durations.items()}
-        return sum(mean[kind[r]] for r in [*waiting, *(r for r, *_ in running.values())]) / jobs
-
     try:
         while waiting or running:
             for run in [r for r in waiting if source.get(r) in failed or ready(r) and stale(source.get(r))]:
@@ -358,7 +353,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
                       else f"FAILED (exit {done.returncode}; log {logfile})")
             count = sum(len(ds) for ds in durations.values())
             log(f"[{count}/{len(todo)}] {label}: {status}, {how} in {durations[kind[run]][-1] / 60:.1f} min; "
-                f"ETA {eta() / 60:.0f} min")
+                + eta([kind[r] for r in [*waiting, *(r for r, *_ in running.values())]], durations, jobs))
             table = aggregate(suite, runs, out / suite.name)  # after every run: a stopped suite keeps its table
     finally:  # Ctrl-C reaches the runs too; a suite stopped otherwise stops its runs, which then checkpoint
         for process in running:
@@ -370,6 +365,27 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return table if table is not None else aggregate(suite, runs, out / suite.name)
+
+
+_KIND_NAMES = {"random": "random-policy evaluation", "train": "training", "evaluate": "borrowed-weights evaluation"}
+
+
+def eta(pending: list[str], durations: dict[str, list[float]], jobs: int) -> str:
+    """The progress line's estimate: each pending job (its kind: random, train or evaluate) at the mean time of
+    its kind so far, `jobs` at a time. A kind none of whose jobs has finished yet is counted at the shortest
+    mean known, so the estimate is then a lower bound, and says so: before the first training finishes, the
+    one-minute random-policy evaluations would otherwise promise a suite of hours in an hour."""
+    known = {k: sum(ds) / len(ds) for k, ds in durations.items() if ds}
+    if not pending:
+        return "ETA 0 min"
+    if not known:
+        return "ETA unknown"
+    floor = min(known.values())
+    minutes = sum(known.get(k, floor) for k in pending) / jobs / 60
+    unmeasured = sorted({k for k in pending if k not in known})
+    if not unmeasured:
+        return f"ETA {minutes:.0f} min"
+    return f"ETA at least {minutes:.0f} min (no {', '.join(_KIND_NAMES[k] for k in unmeasured)} has finished yet)"
 
 
 def run_is_stale(run: Run) -> bool:
