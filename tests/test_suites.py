@@ -151,6 +151,22 @@ def test_the_comparison_table_ends_with_the_papers_claims(tmp_path):
     assert "| drawer |" not in md.split("## Against the paper")[1]  # only the tasks that ran
 
 
+def test_the_provenance_names_every_task_that_borrowed_one_tasks_weights_in_one_clause(tmp_path):
+    from crl.bench.suites import _provenance
+
+    suite = SUITES["comparison"]
+    runs = plan(suite, "state", 1, tmp_path, tasks=("drawer", "pick_place_table", "push_block_open_drawer"),
+                cells=("stable_crl",))
+    trained = tmp_path / "comparison" / "drawer" / "stable_crl" / "seed0"
+    rows = [{"task": "drawer", "commit": "abcdef0123", "jobs": 2},
+            *({"task": t, "commit": "abcdef0123", "jobs": 2, "trained_in": trained}
+              for t in ("pick_place_table", "push_block_open_drawer"))]
+    text = _provenance(suite, {"preset": "state"}, rows, runs)
+    assert ("pick_place_table's and push_block_open_drawer's runs evaluate the final weights of drawer's"
+            in text)
+    assert "3 of its 3 runs finished, runs at commit abcdef0; up to 2 runs side by side" in text
+
+
 def test_a_sweep_figure_is_drawn_against_the_swept_value(tmp_path):
     suite = SUITES["dataset_size"]
     runs = plan(suite, "state", 1, tmp_path)

@@ -531,15 +531,22 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
                         f"preset={preset}", *restrict, *setting.get("overrides", [])])
     commits = sorted({r["commit"][:7] for r in rows if r.get("commit")})
     most = max(r.get("jobs", 1) for r in rows)
-    borrowed = {r["task"]: r["trained_in"].parents[1].name for r in rows if r.get("trained_in")}
+    borrowed: dict[str, list[str]] = {}  # the task whose weights were borrowed: the tasks that borrowed them
+    for task, src in {r["task"]: r["trained_in"].parents[1].name for r in rows if r.get("trained_in")}.items():
+        borrowed.setdefault(src, []).append(task)
     shared = (" Tasks that train on the same data as an earlier one are not trained again: "
-              + "; ".join(f"{task}'s runs evaluate the final weights of {src}'s" for task, src in borrowed.items())
+              + "; ".join(_and([t + "'s" for t in tasks]) + f" runs evaluate the final weights of {src}'s"
+                          for src, tasks in borrowed.items())
               + " (the same config and dataset give the same weights); their wall time is the evaluation alone."
               ) if borrowed else ""
     return (f"`{command} out=<dir>` (preset `{preset}`: `{' '.join(PRESETS[preset])}`): {len(rows)} of its "
             f"{len(runs)} runs finished" + (f", runs at commit {', '.join(commits)}" if commits else "")
             + (f"; up to {most} runs side by side (`jobs={most}`), each on its share of the cores" if most > 1 else "")
             + "." + shared)
+
+
+def _and(words: list[str]) -> str:
+    return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
 
 
 REFERENCE = "stable_crl"  # the cell every claim is about
