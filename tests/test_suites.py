@@ -10,7 +10,7 @@ import signal
 
 import pytest
 
-from crl.bench.suites import IMAGE_ONLY, PRESETS, SUITES, Run, _add_wall_time, aggregate, command, plan
+from crl.bench.suites import IMAGE_ONLY, PRESETS, SUITES, Run, _add_wall_time, aggregate, command, next_to_start, plan
 from crl.config import ConfigError
 
 
@@ -24,6 +24,25 @@ def test_a_plan_is_seed_major_over_the_suites_tasks_and_cells(tmp_path):
     assert {r.cell.name for r in runs} == {"stable_crl", "gcbc", "gciql", "wgcsl", "gofar", "prior_crl"}
     assert runs[0].folder == tmp_path / "comparison" / "drawer" / "stable_crl" / "seed0"
     assert len({r.folder for r in runs}) == len(runs)
+
+
+def test_a_ready_evaluation_starts_before_any_training_and_trainings_keep_the_plans_order(tmp_path):
+    """Once drawer's seed-0 network is trained, its evaluation on another task goes ahead of the trainings still
+    waiting, so that a suite stopped later has that network's row on every task."""
+    runs = plan(SUITES["comparison"], "cpu", 2, tmp_path, tasks=("drawer", "push_block_open_drawer"),
+                cells=("stable_crl", "gcbc"))
+    drawer_crl0, drawer_bc0, borrow_crl0, borrow_bc0, drawer_crl1, drawer_bc1, borrow_crl1, borrow_bc1 = runs
+    kind = {r: "evaluate" if r.task == "push_block_open_drawer" else "train" for r in runs}
+    waiting = [drawer_bc0, borrow_crl0, borrow_bc0, drawer_crl1, drawer_bc1, borrow_crl1, borrow_bc1]
+    trained = {drawer_crl0}
+
+    def can_start(run):  # an evaluation waits for the training of its (cell, seed) on drawer
+        return kind[run] == "train" or any(t.cell == run.cell and t.seed == run.seed for t in trained)
+
+    assert next_to_start(waiting, can_start, kind) is borrow_crl0  # ahead of drawer_bc0, first in the plan
+    waiting.remove(borrow_crl0)
+    assert next_to_start(waiting, can_start, kind) is drawer_bc0  # no evaluation can start: the plan's order
+    assert next_to_start([borrow_bc0, borrow_bc1], can_start, kind) is None  # their trainings have not finished
 
 
 def test_pixel_only_cells_are_left_out_of_the_state_preset_and_cells_can_be_chosen(tmp_path):

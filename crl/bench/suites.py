@@ -3,9 +3,10 @@
     python -m crl.bench suite=comparison seeds=3 preset=state out=bench-out
 
 Each cell of a suite is a list of `crl.train` overrides; each (task, cell, seed) is one run in its own folder
-`<out>/<suite>/<task>/<cell>/seed<k>`, run as a subprocess one after another. A run whose folder holds `eval.json`
-is finished and skipped; one with a checkpoint resumes from its newest (`interrupted.ckpt` or `last.ckpt`), so the same
-command continues a suite that was stopped. The aggregate (`results.csv`, `results.md`, figures) is rewritten after
+`<out>/<suite>/<task>/<cell>/seed<k>`, run as a subprocess one after another (`jobs=N`: N at a time), trainings in
+seed-major order, each evaluation as soon as it can start. A run whose folder holds `eval.json` is finished and
+skipped; one with a checkpoint resumes from its newest (`interrupted.ckpt` or `last.ckpt`), so the same command
+continues a suite that was stopped. The aggregate (`results.csv`, `results.md`, figures) is rewritten after
 every run from whatever has finished.
 
 Runs that would train the same weights are trained once: the five tabletop tasks learn from one mixed dataset, so
@@ -322,8 +323,8 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
                 why = ("failed" if source[run] in failed else
                        "ended before its final checkpoint: remove its eval.json and run the suite again")
                 log(f"{run.label}: not evaluated, its training ({source[run].label}) {why}")
-            while len(running) < jobs and (run := next((r for r in waiting if ready(r)), None)):
-                waiting.remove(run)  # seed-major order kept among the runs that can start
+            while len(running) < jobs and (run := next_to_start(waiting, ready, kind)):
+                waiting.remove(run)
                 logfile = run.folder.parent / f"{run.folder.name}.log"
                 logfile.parent.mkdir(parents=True, exist_ok=True)
                 stream = logfile.open("a")
@@ -365,6 +366,15 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return table if table is not None else aggregate(suite, runs, out / suite.name)
+
+
+def next_to_start(waiting: list[Run], can_start, kind: dict[Run, str]) -> Run | None:
+    """The run to start next among those that can start: an evaluation (the random policy's, or of weights another
+    run has trained) before any training, since it takes minutes and completes a trained network's results on
+    every task, so that a stopped suite has a row for each network it trained; otherwise the first in the plan's
+    seed-major order."""
+    startable = [r for r in waiting if can_start(r)]
+    return next((r for r in startable if kind[r] != "train"), startable[0] if startable else None)
 
 
 _KIND_NAMES = {"random": "random-policy evaluation", "train": "training", "evaluate": "borrowed-weights evaluation"}
