@@ -373,8 +373,8 @@ def next_to_start(waiting: list[Run], can_start, kind: dict[Run, str]) -> Run | 
     run has trained) before any training, since it takes minutes and completes a trained network's results on
     every task, so that a stopped suite has a row for each network it trained; otherwise the first in the plan's
     seed-major order."""
-    startable = [r for r in waiting if can_start(r)]
-    return next((r for r in startable if kind[r] != "train"), startable[0] if startable else None)
+    evaluation = next((r for r in waiting if kind[r] != "train" and can_start(r)), None)
+    return evaluation or next((r for r in waiting if can_start(r)), None)
 
 
 _KIND_NAMES = {"random": "random-policy evaluation", "train": "training", "evaluate": "borrowed-weights evaluation"}
