@@ -10,7 +10,18 @@ import signal
 
 import pytest
 
-from crl.bench.suites import IMAGE_ONLY, PRESETS, SUITES, Run, _add_wall_time, aggregate, command, next_to_start, plan
+from crl.bench.suites import (
+    IMAGE_ONLY,
+    PRESETS,
+    SUITES,
+    Run,
+    _add_wall_time,
+    aggregate,
+    command,
+    next_to_start,
+    plan,
+    reported_runs,
+)
 from crl.config import ConfigError
 
 
@@ -130,6 +141,28 @@ def test_the_aggregate_gives_mean_and_std_over_seeds_per_cell_with_groups_random
         ("stable_crl", "0", 0.6, "6.0"), ("gcbc", "0", 0.2, ""), ("stable_crl", "1", 0.4, "3.0")]
     for png in ("comparison.png", "comparison-curves.png"):
         assert (folder / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replacing_it(tmp_path):
+    """`cells=stable_crl,gcbc seeds=2` into a folder where GC-IQL has finished seeds 0 and 2: the table still
+    reports every finished cell and seed, under the command of the whole grid."""
+    suite = SUITES["comparison"]
+    whole = plan(suite, "cpu", 3, tmp_path, tasks=("drawer",), cells=("stable_crl", "gcbc", "gciql"))
+    by = {(r.cell.name, r.seed): r for r in whole}
+    for cell, seed in [("stable_crl", 0), ("gcbc", 0), ("gciql", 0), ("gciql", 2)]:
+        _finished(by[cell, seed], 0.5, 0.6, 0.4, 0.34, [])
+    (tmp_path / "comparison" / "suite.json").write_text(json.dumps({"suite": "comparison", "preset": "cpu",
+                                                                    "overrides": []}))
+    part = plan(suite, "cpu", 2, tmp_path, tasks=("drawer",), cells=("stable_crl", "gcbc"))
+    reported = reported_runs(suite, "cpu", 2, tmp_path, part)
+    assert reported == whole  # three cells, seeds 0-2
+    aggregate(suite, reported, tmp_path / "comparison")
+    md = (tmp_path / "comparison" / "results.md").read_text()
+    assert "| gciql | 0.50 ± 0.00 | 0.60 | 0.40 | 0.34 |  |  | 2 |" in md
+    assert ("`python -m crl.bench suite=comparison seeds=3 preset=cpu tasks=drawer cells=stable_crl,gcbc,gciql "
+            "out=<dir>` (preset `cpu`: `experiment=default`): 4 of its 9 runs finished") in md
+    fresh = plan(suite, "cpu", 2, tmp_path / "new", tasks=("drawer",), cells=("stable_crl", "gcbc"))
+    assert reported_runs(suite, "cpu", 2, tmp_path / "new", fresh) == fresh  # an empty folder: the command's grid
 
 
 def test_each_claim_of_the_paper_is_checked_against_the_seed_spread():

@@ -143,6 +143,19 @@ def plan(suite: Suite, preset: str, seeds: int, out: Path, tasks: tuple[str, ...
             for seed in range(seeds) for task in chosen for cell in kept]
 
 
+def reported_runs(suite: Suite, preset: str, seeds: int, out: Path, runs: list[Run]) -> list[Run]:
+    """The grid a suite folder's table reports: this command's runs, widened to every task, cell and seed of the
+    preset that has finished in the folder. So running part of a suite into its folder (`cells=`, `tasks=`, fewer
+    `seeds=`, e.g. to finish the runs a question needs first) adds to the table the rest of it wrote rather than
+    replacing it by the part's."""
+    found = [int(p.parent.name[4:]) for p in (out / suite.name).glob("*/*/seed*/eval.json")
+             if p.parent.name[4:].isdigit()]
+    everything = plan(suite, preset, max([seeds, *(s + 1 for s in found)]), out)
+    grid = [*runs, *(r for r in everything if (r.folder / "eval.json").is_file())]
+    return plan(suite, preset, max(r.seed for r in grid) + 1 if grid else seeds, out,
+                tuple(dict.fromkeys(r.task for r in grid)), tuple(dict.fromkeys(r.cell.name for r in grid)))
+
+
 def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_=." else "_" for ch in name)
 
@@ -280,6 +293,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
     suite = SUITES[name]
     runs = plan(suite, preset, seeds, out, tasks, cells)
     claim_folder(out / suite.name, {"suite": name, "preset": preset, "overrides": list(extra)}, overwrite, log)
+    reported = reported_runs(suite, preset, seeds, out, runs)
     randoms = random_runs(runs, extra)
     shared = [*resources_per_job(jobs, extra), *(["eval.random_baseline=false"] if randoms else [])]
     source = shared_trainings(runs, preset, [*extra, *shared])
@@ -355,7 +369,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
             count = sum(len(ds) for ds in durations.values())
             log(f"[{count}/{len(todo)}] {label}: {status}, {how} in {durations[kind[run]][-1] / 60:.1f} min; "
                 + eta([kind[r] for r in [*waiting, *(r for r, *_ in running.values())]], durations, jobs))
-            table = aggregate(suite, runs, out / suite.name)  # after every run: a stopped suite keeps its table
+            table = aggregate(suite, reported, out / suite.name)  # after every run: a stopped suite keeps its table
     finally:  # Ctrl-C reaches the runs too; a suite stopped otherwise stops its runs, which then checkpoint
         for process in running:
             process.terminate()  # a run checkpoints and stops; one already evaluating finishes its evaluation
@@ -365,7 +379,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
             _add_wall_time(run.folder, time.time() - start, jobs)
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-    return table if table is not None else aggregate(suite, runs, out / suite.name)
+    return table if table is not None else aggregate(suite, reported, out / suite.name)
 
 
 def next_to_start(waiting: list[Run], can_start, kind: dict[Run, str]) -> Run | None:
