@@ -145,7 +145,7 @@ def test_the_aggregate_gives_mean_and_std_over_seeds_per_cell_with_groups_random
 
 def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replacing_it(tmp_path):
     """`cells=stable_crl,gcbc seeds=2` into a folder where GC-IQL has finished seeds 0 and 2: the table still
-    reports every finished cell and seed, under the command of the whole grid."""
+    reports every finished cell and seed, under the command of the smallest grid that holds them."""
     suite = SUITES["comparison"]
     whole = plan(suite, "cpu", 3, tmp_path, tasks=("drawer",), cells=("stable_crl", "gcbc", "gciql"))
     by = {(r.cell.name, r.seed): r for r in whole}

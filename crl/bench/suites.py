@@ -7,7 +7,7 @@ Each cell of a suite is a list of `crl.train` overrides; each (task, cell, seed)
 seed-major order, each evaluation as soon as it can start. A run whose folder holds `eval.json` is finished and
 skipped; one with a checkpoint resumes from its newest (`interrupted.ckpt` or `last.ckpt`), so the same command
 continues a suite that was stopped. The aggregate (`results.csv`, `results.md`, figures) is rewritten after
-every run from whatever has finished.
+every run from whatever has finished in the suite's folder, this command's runs or an earlier one's.
 
 Runs that would train the same weights are trained once: the five tabletop tasks learn from one mixed dataset, so
 (cell, seed) gives the same network whichever task it is evaluated on. The first such run of the plan trains; the
@@ -148,11 +148,10 @@ def reported_runs(suite: Suite, preset: str, seeds: int, out: Path, runs: list[R
     preset that has finished in the folder. So running part of a suite into its folder (`cells=`, `tasks=`, fewer
     `seeds=`, e.g. to finish the runs a question needs first) adds to the table the rest of it wrote rather than
     replacing it by the part's."""
-    found = [int(p.parent.name[4:]) for p in (out / suite.name).glob("*/*/seed*/eval.json")
-             if p.parent.name[4:].isdigit()]
-    everything = plan(suite, preset, max([seeds, *(s + 1 for s in found)]), out)
-    grid = [*runs, *(r for r in everything if (r.folder / "eval.json").is_file())]
-    return plan(suite, preset, max(r.seed for r in grid) + 1 if grid else seeds, out,
+    finished = {p.parent for p in (out / suite.name).glob("*/*/seed*/eval.json")}
+    most = max((int(f.name[4:]) + 1 for f in finished if f.name[4:].isdigit()), default=0)
+    grid = [*runs, *(r for r in plan(suite, preset, max(seeds, most), out) if r.folder in finished)]
+    return plan(suite, preset, max((r.seed + 1 for r in grid), default=seeds), out,
                 tuple(dict.fromkeys(r.task for r in grid)), tuple(dict.fromkeys(r.cell.name for r in grid)))
 
 
