@@ -17,9 +17,11 @@ from crl.bench.suites import (
     Run,
     _add_wall_time,
     aggregate,
+    claim_folder,
     command,
     next_to_start,
     plan,
+    record_grid,
     reported_runs,
 )
 from crl.config import ConfigError
@@ -163,6 +165,32 @@ def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replac
             "out=<dir>` (preset `cpu`: `experiment=default`): 4 of its 9 runs finished") in md
     fresh = plan(suite, "cpu", 2, tmp_path / "new", tasks=("drawer",), cells=("stable_crl", "gcbc"))
     assert reported_runs(suite, "cpu", 2, tmp_path / "new", fresh) == fresh  # an empty folder: the command's grid
+
+
+def test_a_part_run_after_the_whole_command_keeps_the_whole_command_in_the_table(tmp_path):
+    """The whole comparison started, then `cells=stable_crl,gcbc` run into the same folder to finish those first:
+    `suite.json` records both grids, and the table reports the first command's 36 runs, not the part's 12."""
+    suite = SUITES["comparison"]
+    folder = tmp_path / "comparison"
+    setting = {"suite": "comparison", "preset": "cpu", "overrides": []}
+    tasks = ("drawer", "push_block_open_drawer")
+    claim_folder(folder, setting, overwrite=False)
+    whole = plan(suite, "cpu", 3, tmp_path, tasks=tasks)
+    record_grid(folder, whole)
+    _finished(whole[0], 0.5, 0.6, 0.4, 0.34, [])
+    part = plan(suite, "cpu", 3, tmp_path, tasks=tasks, cells=("stable_crl", "gcbc"))
+    claim_folder(folder, setting, overwrite=False)  # the recorded grids do not make it another setting
+    record_grid(folder, part)
+    record_grid(folder, part)  # the same command again adds nothing
+    assert json.loads((folder / "suite.json").read_text())["grids"] == [
+        {"tasks": list(tasks), "cells": [c.name for c in suite.cells], "seeds": 3},
+        {"tasks": list(tasks), "cells": ["stable_crl", "gcbc"], "seeds": 3}]
+    reported = reported_runs(suite, "cpu", 3, tmp_path, part)
+    assert reported == whole
+    aggregate(suite, reported, folder)
+    assert ("`python -m crl.bench suite=comparison seeds=3 preset=cpu tasks=drawer,push_block_open_drawer "
+            "out=<dir>` (preset `cpu`: `experiment=default`): 1 of its 36 runs finished") in (
+        folder / "results.md").read_text()
 
 
 def test_each_claim_of_the_paper_is_checked_against_the_seed_spread():
@@ -385,8 +413,6 @@ def test_bad_suite_arguments_name_the_key(capsys):
 
 
 def test_a_suite_folder_of_another_setting_is_refused_and_overwrite_sets_it_aside(tmp_path):
-    from crl.bench.suites import claim_folder
-
     folder = tmp_path / "comparison"
     mine = {"suite": "comparison", "preset": "state", "overrides": ["trainer.max_steps=5"]}
     claim_folder(folder, mine, overwrite=False)

@@ -143,14 +143,41 @@ def plan(suite: Suite, preset: str, seeds: int, out: Path, tasks: tuple[str, ...
             for seed in range(seeds) for task in chosen for cell in kept]
 
 
+def grid_of(runs: list[Run]) -> dict:
+    """The tasks, cells and number of seeds a command's runs span, as `suite.json` records them."""
+    return {"tasks": list(dict.fromkeys(r.task for r in runs)), "cells": list(dict.fromkeys(r.cell.name for r in runs)),
+            "seeds": max((r.seed + 1 for r in runs), default=0)}
+
+
+def record_grid(folder: Path, runs: list[Run]) -> None:
+    """Add this command's grid to the folder's `suite.json` (once), so that the table names every command that
+    ran into the folder, and a part run first (`cells=`) reports the whole grid an earlier command asked for."""
+    record = folder / "suite.json"
+    held = json.loads(record.read_text())
+    if (grid := grid_of(runs)) not in held.setdefault("grids", []):
+        held["grids"].append(grid)
+        record.write_text(json.dumps(held, indent=1))
+
+
+def _recorded_runs(suite: Suite, preset: str, out: Path) -> list[Run]:
+    """Every run of the grids recorded in the folder's `suite.json`, earliest command first; cells the suite no
+    longer has are left out."""
+    record = out / suite.name / "suite.json"
+    grids = json.loads(record.read_text()).get("grids", []) if record.is_file() else []
+    names = {c.name for c in suite.cells}
+    return [r for g in grids if (cells := tuple(c for c in g["cells"] if c in names))
+            for r in plan(suite, preset, g["seeds"], out, tuple(g["tasks"]), cells)]
+
+
 def reported_runs(suite: Suite, preset: str, seeds: int, out: Path, runs: list[Run]) -> list[Run]:
-    """The grid a suite folder's table reports: this command's runs, widened to every task, cell and seed of the
-    preset that has finished in the folder. So running part of a suite into its folder (`cells=`, `tasks=`, fewer
-    `seeds=`, e.g. to finish the runs a question needs first) adds to the table the rest of it wrote rather than
-    replacing it by the part's."""
+    """The grid a suite folder's table reports: the smallest one holding the grids of every command run into the
+    folder (recorded in `suite.json`), this command's runs and every run that has finished there. So running part
+    of a suite into its folder (`cells=`, `tasks=`, fewer `seeds=`, e.g. to finish the runs a question needs first)
+    adds to the table the rest of it wrote rather than replacing it by the part's, under the whole command."""
     finished = {p.parent for p in (out / suite.name).glob("*/*/seed*/eval.json")}
     most = max((int(f.name[4:]) + 1 for f in finished if f.name[4:].isdigit()), default=0)
-    grid = [*runs, *(r for r in plan(suite, preset, max(seeds, most), out) if r.folder in finished)]
+    grid = [*_recorded_runs(suite, preset, out), *runs,
+            *(r for r in plan(suite, preset, max(seeds, most), out) if r.folder in finished)]
     return plan(suite, preset, max((r.seed + 1 for r in grid), default=seeds), out,
                 tuple(dict.fromkeys(r.task for r in grid)), tuple(dict.fromkeys(r.cell.name for r in grid)))
 
@@ -221,7 +248,7 @@ def claim_folder(folder: Path, settings: dict, overwrite: bool, log=print) -> No
     deleted) and a new one started."""
     record = folder / "suite.json"
     if record.is_file():
-        held = json.loads(record.read_text())
+        held = {k: v for k, v in json.loads(record.read_text()).items() if k in settings}  # less `grids`
         if held == settings:
             return
         if not overwrite:
@@ -292,6 +319,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
     suite = SUITES[name]
     runs = plan(suite, preset, seeds, out, tasks, cells)
     claim_folder(out / suite.name, {"suite": name, "preset": preset, "overrides": list(extra)}, overwrite, log)
+    record_grid(out / suite.name, runs)
     reported = reported_runs(suite, preset, seeds, out, runs)
     randoms = random_runs(runs, extra)
     shared = [*resources_per_job(jobs, extra), *(["eval.random_baseline=false"] if randoms else [])]
