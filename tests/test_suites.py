@@ -16,6 +16,7 @@ from crl.bench.suites import (
     SUITES,
     Run,
     _add_wall_time,
+    _read_run,
     aggregate,
     claim_folder,
     command,
@@ -143,6 +144,21 @@ def test_the_aggregate_gives_mean_and_std_over_seeds_per_cell_with_groups_random
         ("stable_crl", "0", 0.6, "6.0"), ("gcbc", "0", 0.2, ""), ("stable_crl", "1", 0.4, "3.0")]
     for png in ("comparison.png", "comparison-curves.png"):
         assert (folder / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_run_on_borrowed_weights_has_its_own_final_success_on_the_curve_and_its_trainers_accuracy(tmp_path):
+    """push_block_open_drawer evaluated drawer's final weights once: its success curve is that one point, at the
+    trainer's step, not the trainer's success on drawer (and not empty); its binary accuracy is the trainer's."""
+    suite = SUITES["comparison"]
+    trainer, borrower = plan(suite, "cpu", 1, tmp_path, tasks=("drawer", "push_block_open_drawer"),
+                             cells=("stable_crl",))
+    _finished(trainer, 0.6, 0.9, 0.4, 0.34, [0.7, 0.8])
+    borrower.folder.mkdir(parents=True)
+    (borrower.folder / "trained-in.json").write_text(json.dumps({"folder": str(trainer.folder)}))
+    (borrower.folder / "eval.json").write_text(json.dumps({"sampled": {"success_rate": 0.1}}))
+    row = _read_run(borrower)
+    assert row["step"] == 30 and row["success"] == 0.1
+    assert row["curves"] == {"success": [(30.0, 0.1)], "binary_accuracy": [(10.0, 0.7), (20.0, 0.8)]}
 
 
 def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replacing_it(tmp_path):

@@ -501,6 +501,8 @@ def _read_run(run: Run) -> dict | None:
                 for key, name in (*keys, ("val/critic/binary_accuracy", "binary_accuracy")):
                     if r.get(key):
                         curves[name].append((float(r["step"]), float(r[key])))
+    if trainer != run.folder and step is not None:  # its task was evaluated once, on the final weights
+        curves["success"] = [(float(step), headline["success_rate"])]
     row["curves"] = curves
     wall = run.folder / WALL_TIME
     timing = json.loads(wall.read_text()) if wall.is_file() else {}
