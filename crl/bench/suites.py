@@ -159,14 +159,13 @@ def record_grid(folder: Path, runs: list[Run]) -> None:
         record.write_text(json.dumps(held, indent=1))
 
 
-def _recorded_runs(suite: Suite, preset: str, out: Path) -> list[Run]:
-    """Every run of the grids recorded in the folder's `suite.json`, earliest command first; cells the suite no
-    longer has are left out."""
+def _recorded_grids(suite: Suite, out: Path) -> list[dict]:
+    """The grids recorded in the folder's `suite.json`, earliest command first, less cells the suite no longer has
+    (a grid left with none is dropped)."""
     record = out / suite.name / "suite.json"
-    grids = json.loads(record.read_text()).get("grids", []) if record.is_file() else []
     names = {c.name for c in suite.cells}
-    return [r for g in grids if (cells := tuple(c for c in g["cells"] if c in names))
-            for r in plan(suite, preset, g["seeds"], out, tuple(g["tasks"]), cells)]
+    grids = json.loads(record.read_text()).get("grids", []) if record.is_file() else []
+    return [g | {"cells": cells} for g in grids if (cells := [c for c in g["cells"] if c in names])]
 
 
 def reported_runs(suite: Suite, preset: str, seeds: int, out: Path, runs: list[Run]) -> list[Run]:
@@ -176,10 +175,11 @@ def reported_runs(suite: Suite, preset: str, seeds: int, out: Path, runs: list[R
     adds to the table the rest of it wrote rather than replacing it by the part's, under the whole command."""
     finished = {p.parent for p in (out / suite.name).glob("*/*/seed*/eval.json")}
     most = max((int(f.name[4:]) + 1 for f in finished if f.name[4:].isdigit()), default=0)
-    grid = [*_recorded_runs(suite, preset, out), *runs,
-            *(r for r in plan(suite, preset, max(seeds, most), out) if r.folder in finished)]
-    return plan(suite, preset, max((r.seed + 1 for r in grid), default=seeds), out,
-                tuple(dict.fromkeys(r.task for r in grid)), tuple(dict.fromkeys(r.cell.name for r in grid)))
+    grids = [*_recorded_grids(suite, out), grid_of(runs),
+             grid_of([r for r in plan(suite, preset, max(seeds, most), out) if r.folder in finished])]
+    return plan(suite, preset, max(g["seeds"] for g in grids) or seeds, out,
+                tuple(dict.fromkeys(t for g in grids for t in g["tasks"])),
+                tuple(dict.fromkeys(c for g in grids for c in g["cells"])))
 
 
 def _safe(name: str) -> str:
