@@ -485,24 +485,26 @@ def _read_run(run: Run) -> dict | None:
     headline = report.get("sampled", report)
     trained_in = run.folder / TRAINED_IN
     trainer = Path(json.loads(trained_in.read_text())["folder"]) if trained_in.is_file() else run.folder
+    borrowed = trainer != run.folder
     step = report.get("step")
-    if trainer != run.folder and (trainer / "eval.json").is_file():
+    if borrowed and (trainer / "eval.json").is_file():
         step = json.loads((trainer / "eval.json").read_text()).get("step")
     row = {"task": run.task, "cell": run.cell.name, "seed": run.seed, "x": run.cell.x,
-           "success": headline["success_rate"], "step": step, "trained_in": trainer if trainer != run.folder else None,
+           "success": headline["success_rate"], "step": step, "trained_in": trainer if borrowed else None,
            "random": (report.get("random_policy") or _task_random(run)).get("success_rate"),
            "groups": {g: v["success_rate"] for g, v in headline.get("by_group", {}).items()}}
-    curves: dict[str, list[tuple[float, float]]] = {"success": [], "binary_accuracy": []}
-    metrics = trainer / "metrics.csv"  # of a run evaluated on another's weights: that run's critic, not its task
-    keys = (("eval/success_rate", "success"),) if trainer == run.folder else ()
+    # a run on borrowed weights evaluated its task once, on the final weights; its metrics.csv is the trainer's,
+    # whose success curve is another task's, but whose critic is its own
+    once = [(float(step), headline["success_rate"])] if borrowed and step is not None else []
+    curves: dict[str, list[tuple[float, float]]] = {"success": once, "binary_accuracy": []}
+    metrics = trainer / "metrics.csv"
+    keys = () if borrowed else (("eval/success_rate", "success"),)
     if metrics.is_file():
         with metrics.open() as f:
             for r in csv.DictReader(f):
                 for key, name in (*keys, ("val/critic/binary_accuracy", "binary_accuracy")):
                     if r.get(key):
                         curves[name].append((float(r["step"]), float(r[key])))
-    if trainer != run.folder and step is not None:  # its task was evaluated once, on the final weights
-        curves["success"] = [(float(step), headline["success_rate"])]
     row["curves"] = curves
     wall = run.folder / WALL_TIME
     timing = json.loads(wall.read_text()) if wall.is_file() else {}
