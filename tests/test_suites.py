@@ -254,13 +254,28 @@ def test_the_provenance_names_every_task_that_borrowed_one_tasks_weights_in_one_
     runs = plan(suite, "state", 1, tmp_path, tasks=("drawer", "pick_place_table", "push_block_open_drawer"),
                 cells=("stable_crl",))
     trained = tmp_path / "comparison" / "drawer" / "stable_crl" / "seed0"
-    rows = [{"task": "drawer", "commit": "abcdef0123", "jobs": 2},
-            *({"task": t, "commit": "abcdef0123", "jobs": 2, "trained_in": trained}
+    rows = [{"task": "drawer", "cell": "stable_crl", "commit": "abcdef0123", "jobs": 2},
+            *({"task": t, "cell": "stable_crl", "commit": "abcdef0123", "jobs": 2, "trained_in": trained}
               for t in ("pick_place_table", "push_block_open_drawer"))]
     text = _provenance(suite, {"preset": "state"}, rows, runs)
     assert ("pick_place_table's and push_block_open_drawer's runs evaluate the final weights of drawer's"
             in text)
     assert "3 of its 3 runs finished, runs at commit abcdef0; up to 2 runs side by side" in text
+
+
+def test_the_provenance_names_the_cell_and_the_suite_a_run_borrowed_from_where_they_differ(tmp_path):
+    """In the ablation at preset=cpu the (256, 2) MLP cell is the reference cell's config, and the reference cell
+    is the comparison's stable CRL run: the clause says which cell, and which suite, trained the weights."""
+    from crl.bench.suites import _provenance
+
+    suite = SUITES["ablation"]
+    runs = plan(suite, "cpu", 1, tmp_path, cells=("stable_crl", "mlp(256,2)"))
+    own, there = (tmp_path / name / "drawer" / "stable_crl" / "seed0" for name in ("ablation", "comparison"))
+    rows = [{"task": "drawer", "cell": "stable_crl", "trained_in": there},
+            {"task": "drawer", "cell": "mlp(256,2)", "trained_in": own}]
+    text = _provenance(suite, {"preset": "cpu"}, rows, runs)
+    assert ("drawer's stable_crl runs evaluate the final weights of drawer's stable_crl runs of the comparison "
+            "suite; drawer's mlp(256,2) runs evaluate the final weights of drawer's stable_crl runs ") in text
 
 
 def test_a_sweep_figure_is_drawn_against_the_swept_value(tmp_path):
@@ -351,6 +366,53 @@ def test_tasks_that_share_their_data_train_once_and_the_others_evaluate_those_we
     assert rows[0]["binary_accuracy"] == rows[1]["binary_accuracy"] != ""  # the critic is the one trained
     assert ("push_block_open_drawer's runs evaluate the final weights of drawer's"
             in (suite / "results.md").read_text())
+
+
+def test_the_ablations_reference_and_each_sweeps_default_are_the_comparisons_stable_crl_training(tmp_path):
+    """What sharing trainings across suites saves at preset=cpu: one training per seed in each suite but the first."""
+    from crl.bench.suites import training_key
+
+    def key(run):
+        return training_key(run, "cpu", ["perf.threads=1"])
+
+    reference = key(plan(SUITES["comparison"], "cpu", 1, tmp_path, tasks=("drawer",), cells=("stable_crl",))[0])
+    same = {name: [r.cell.name for r in plan(SUITES[name], "cpu", 1, tmp_path) if key(r) == reference]
+            for name in ("ablation", "batch_size", "repr_dim", "init_range", "dataset_size")}
+    assert same == {"ablation": ["stable_crl", "mlp(256,2)"], "batch_size": ["batch_size=256"],
+                    "repr_dim": ["repr_dim=16"], "init_range": ["critic_final_init=1e-12"],
+                    "dataset_size": ["fraction=1.0"]}
+
+
+def test_a_suite_run_into_the_out_of_another_evaluates_the_weights_that_suite_trained(tmp_path, capsys):
+    """The ablation's reference cell composes the same config as the comparison's stable CRL run on drawer: run
+    into the same out=, the ablation evaluates those weights instead of training them again, and its report is the
+    one the comparison's run made of the same weights on the same goals."""
+    from crl.bench import main
+
+    small = [f"data.cache_dir={tmp_path / 'cache'}", "task.collect.transitions=200", "task.horizon=8",
+             "task.num_eval_goals=2", "eval.batch_envs=2", "eval.workers=1", "trainer.max_steps=6",
+             "trainer.val_every=3", "logger=none", "eval.random_baseline=false"]
+    out = tmp_path / "out"
+    assert main(["suite=comparison", "preset=smoke", "seeds=1", f"out={out}", "tasks=drawer", "cells=stable_crl",
+                 *small]) == 0
+    trained = out / "comparison" / "drawer" / "stable_crl" / "seed0"
+    assert (trained / "training.json").is_file()
+    capsys.readouterr()
+    assert main(["suite=ablation", "preset=smoke", "seeds=1", f"out={out}", "cells=stable_crl", *small]) == 0
+    log = capsys.readouterr().out
+    assert "ablation: 1 runs (0 finished), 0 of them trained (1 evaluate weights another suite trained" in log
+    assert "drawer stable_crl seed 0: success" in log and "(comparison drawer stable_crl seed 0's weights)" in log
+    borrowed = out / "ablation" / "drawer" / "stable_crl" / "seed0"
+    assert json.loads((borrowed / "trained-in.json").read_text()) == {"folder": str(trained)}
+    assert not (borrowed / "checkpoints").exists()
+    mine, theirs = (json.loads((folder / "eval.json").read_text()) for folder in (borrowed, trained))
+    for mode in ("sampled", "mean"):
+        assert mine[mode]["success"] == theirs[mode]["success"]
+        assert mine[mode]["final_distance"] == pytest.approx(theirs[mode]["final_distance"])
+    assert "of drawer's stable_crl runs of the comparison suite" in (out / "ablation" / "results.md").read_text()
+    # a cell of another config trains its own weights: the comparison has none of its kind
+    assert main(["suite=ablation", "preset=smoke", "seeds=1", f"out={out}", "cells=init=1e-4", *small]) == 0
+    assert "ablation: 1 runs (0 finished), 1 of them trained, preset smoke" in capsys.readouterr().out
 
 
 def test_the_random_policy_is_evaluated_once_per_task_that_still_needs_it(tmp_path):

@@ -32,7 +32,7 @@ from crl.config import ConfigError
 # The paper's five simulated tasks (its Fig. 3) and what each preset trains with.
 PAPER_TASKS = ("drawer", "pick_place_table", "pick_place_drawer", "push_block_open_drawer", "push_block_close_drawer")
 PRESETS = {
-    "cpu": ["experiment=default"],  # images, the CPU-sized default (about 20 minutes a run on 2 cores)
+    "cpu": ["experiment=default"],  # images, the CPU-sized default (10-30 min a run on 2 AMX cores, 90+ on AVX2)
     "state": ["experiment=state"],  # states: minutes a run, the affordable way to run the comparison here
     "paper": ["experiment=paper"],  # the paper's budget: a GPU's work
     "smoke": ["experiment=smoke"],  # seconds: checks that a suite runs end to end
@@ -221,15 +221,46 @@ def training_key(run: Run, preset: str, extra: list[str]) -> str:
     return json.dumps({"config": held, "dataset": str(dataset_path(cfg))}, sort_keys=True)
 
 
-def shared_trainings(runs: list[Run], preset: str, extra: list[str]) -> dict[Run, Run]:
-    """For each run whose weights an earlier run of the plan already trains, that earlier run."""
-    first: dict[str, Run] = {}
-    source = {}
+TRAINING = "training.json"  # in the folder of a run that trains: its `training_key`, for other suites to find
+
+
+def shared_trainings(runs: list[Run], preset: str, extra: list[str],
+                     elsewhere: dict[str, Run] | None = None) -> tuple[dict[Run, Run], dict[Run, str]]:
+    """For each run whose weights are already trained, the run that trains them: an earlier run of the plan, or a
+    finished training of another suite (`elsewhere`, by training key: `finished_trainings`). Also the training key
+    of each run that does train."""
+    first: dict[str, Run] = dict(elsewhere or {})
+    source, keys = {}, {}
     for run in runs:
-        trainer = first.setdefault(training_key(run, preset, extra), run)
-        if trainer is not run:
+        key = training_key(run, preset, extra)
+        trainer = first.setdefault(key, run)
+        if trainer is run:
+            keys[run] = key
+        else:
             source[run] = trainer
-    return source
+    return source, keys
+
+
+def finished_trainings(out: Path, suite: Suite) -> dict[str, Run]:
+    """The finished trainings of the other suites under `out`, by their training key (recorded in their folders'
+    `training.json`): the ablation's reference cell, and each sweep's default value, are the comparison's stable CRL
+    run, so a suite run into the same `out=` evaluates those weights instead of training them again."""
+    found: dict[str, Run] = {}
+    for other in SUITES:
+        if other == suite.name:
+            continue
+        for record in sorted((out / other).glob(f"*/*/seed*/{TRAINING}")):
+            folder = record.parent
+            if (folder / "eval.json").is_file() and not (folder / TRAINED_IN).is_file() and folder.name[4:].isdigit():
+                found.setdefault(record.read_text(), Run(folder.parents[1].name, Cell(folder.parent.name),
+                                                         int(folder.name[4:]), folder))
+    return found
+
+
+def trainer_label(trainer: Run, suite: Suite) -> str:
+    """Whose weights a run evaluates, as its progress line says: a task of this suite, or another suite's run."""
+    other = trainer.folder.parents[2].name
+    return trainer.task if other == suite.name else f"{other} {trainer.label}"
 
 
 def evaluation_command(run: Run, trainer: Run, preset: str, extra: list[str]) -> list[str]:
@@ -323,11 +354,16 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
     reported = reported_runs(suite, preset, seeds, out, runs)
     randoms = random_runs(runs, extra)
     shared = [*resources_per_job(jobs, extra), *(["eval.random_baseline=false"] if randoms else [])]
-    source = shared_trainings(runs, preset, [*extra, *shared])
+    source, keys = shared_trainings(runs, preset, [*extra, *shared], finished_trainings(out, suite))
+    for run, key in keys.items():  # so that another suite run into the same out= can find this training
+        run.folder.mkdir(parents=True, exist_ok=True)
+        (run.folder / TRAINING).write_text(key)
     todo = [r for r in [*randoms, *runs] if not (r.folder / "eval.json").is_file()]
     finished = sum((r.folder / "eval.json").is_file() for r in runs)
-    log(f"{suite.name}: {len(runs)} runs ({finished} finished), {len(runs) - len(source)} of them trained, "
-        f"preset {preset}, into {out / suite.name}" + (f", {jobs} at a time" if jobs > 1 else ""))
+    outside = sum(s.folder.parents[2] != out / suite.name for s in source.values())
+    log(f"{suite.name}: {len(runs)} runs ({finished} finished), {len(runs) - len(source)} of them trained"
+        + (f" ({outside} evaluate weights another suite trained in {out})" if outside else "")
+        + f", preset {preset}, into {out / suite.name}" + (f", {jobs} at a time" if jobs > 1 else ""))
     waiting, running, failed = list(todo), {}, set()
     durations: dict[str, list[float]] = {"random": [], "train": [], "evaluate": []}
     kind = {r: "random" if r.cell is RANDOM else "evaluate" if r in source else "train" for r in todo}
@@ -388,7 +424,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
                 finished = _read_run(run)
                 success = finished["success"] if finished else None
                 label = run.label
-                how = f"evaluated ({source[run].task}'s weights)" if run in source else "trained"
+                how = f"evaluated ({trainer_label(source[run], suite)}'s weights)" if run in source else "trained"
             if success is None:
                 failed.add(run)
             status = (f"success {success:.2f}" if success is not None
@@ -586,18 +622,33 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
                         f"preset={preset}", *restrict, *setting.get("overrides", [])])
     commits = sorted({r["commit"][:7] for r in rows if r.get("commit")})
     most = max(r.get("jobs", 1) for r in rows)
-    borrowed: dict[str, list[str]] = {}  # the task whose weights were borrowed: the tasks that borrowed them
-    for task, src in {r["task"]: r["trained_in"].parents[1].name for r in rows if r.get("trained_in")}.items():
-        borrowed.setdefault(src, []).append(task)
-    shared = (" Tasks that train on the same data as an earlier one are not trained again: "
-              + "; ".join(_and([t + "'s" for t in tasks]) + f" runs evaluate the final weights of {src}'s"
-                          for src, tasks in borrowed.items())
+    borrowed: dict[str, list[str]] = {}  # whose weights were borrowed: the runs that borrowed them
+    for row in rows:
+        if trainer := row.get("trained_in"):
+            whose, who = _borrowing(suite, row["task"], row["cell"], trainer)
+            if who not in borrowed.setdefault(whose, []):
+                borrowed[whose].append(who)
+    shared = (" Runs whose network an earlier one trains (tasks that learn from the same data, cells that compose "
+              "the same config) are not trained again: "
+              + "; ".join(f"{_and(who)} runs evaluate the final weights of {whose}" for whose, who in borrowed.items())
               + " (the same config and dataset give the same weights); their wall time is the evaluation alone."
               ) if borrowed else ""
     return (f"`{command} out=<dir>` (preset `{preset}`: `{' '.join(PRESETS[preset])}`): {len(rows)} of its "
             f"{len(runs)} runs finished" + (f", runs at commit {', '.join(commits)}" if commits else "")
             + (f"; up to {most} runs side by side (`jobs={most}`), each on its share of the cores" if most > 1 else "")
             + "." + shared)
+
+
+def _borrowing(suite: Suite, task: str, cell: str, trainer: Path) -> tuple[str, str]:
+    """A borrowed run's clause of the provenance: whose runs trained its weights, and the run's own name, the cell
+    named only where it differs from its trainer's and the suite only where it is another."""
+    other, source_task = trainer.parents[2].name, trainer.parents[1].name
+    source_cell = next((c.name for c in SUITES[other].cells if _safe(c.name) == trainer.parent.name),
+                       trainer.parent.name) if other in SUITES else trainer.parent.name
+    if other == suite.name and source_cell == cell:
+        return f"{source_task}'s", f"{task}'s"
+    return (f"{source_task}'s {source_cell} runs" + ("" if other == suite.name else f" of the {other} suite"),
+            f"{task}'s {cell}")
 
 
 def _and(words: list[str]) -> str:
