@@ -470,6 +470,18 @@ def test_the_eta_counts_each_kind_at_its_mean_and_says_when_it_is_only_a_lower_b
     assert eta(["train"], {"random": [], "train": [], "evaluate": []}, jobs=1) == "ETA unknown"
 
 
+def test_the_eta_counts_a_training_at_its_cells_mean_once_one_of_that_cell_has_finished():
+    """The ablation's (2048, 4) MLP trains several times longer than its other cells: seed 1's estimate takes each
+    cell's own time from seed 0, and a cell not yet measured the mean of all trainings."""
+    from crl.bench.suites import eta
+
+    minute = 60.0
+    durations = {"random": [], "train": [20 * minute, 100 * minute], "evaluate": [],
+                 "train stable_crl": [20 * minute], "train mlp(2048,4)": [100 * minute]}
+    assert eta(["train mlp(2048,4)", "train stable_crl", "train no_layernorm"], durations, jobs=1) == (
+        "ETA 180 min")  # 100 + 20 + the mean training's 60
+
+
 def test_runs_side_by_side_share_the_cores_unless_the_user_chose_threads():
     from crl.bench.suites import resources_per_job
 

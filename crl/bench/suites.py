@@ -414,8 +414,11 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
                 continue
             run, logfile, stream, start = running.pop(done)
             stream.close()
-            durations[kind[run]].append(time.time() - start)
-            _add_wall_time(run.folder, durations[kind[run]][-1], jobs)
+            took = time.time() - start
+            durations[kind[run]].append(took)
+            if kind[run] == "train":
+                durations.setdefault(_job(run, kind), []).append(took)
+            _add_wall_time(run.folder, took, jobs)
             if kind[run] == "random":
                 report = run.folder / "eval.json"
                 success = json.loads(report.read_text())["success_rate"] if report.is_file() else None
@@ -429,9 +432,9 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
                 failed.add(run)
             status = (f"success {success:.2f}" if success is not None
                       else f"FAILED (exit {done.returncode}; log {logfile})")
-            count = sum(len(ds) for ds in durations.values())
-            log(f"[{count}/{len(todo)}] {label}: {status}, {how} in {durations[kind[run]][-1] / 60:.1f} min; "
-                + eta([kind[r] for r in [*waiting, *(r for r, *_ in running.values())]], durations, jobs))
+            count = sum(len(durations[k]) for k in _KIND_NAMES)
+            log(f"[{count}/{len(todo)}] {label}: {status}, {how} in {took / 60:.1f} min; "
+                + eta([_job(r, kind) for r in [*waiting, *(r for r, *_ in running.values())]], durations, jobs))
             table = aggregate(suite, reported, out / suite.name)  # after every run: a stopped suite keeps its table
     finally:  # Ctrl-C reaches the runs too; a suite stopped otherwise stops its runs, which then checkpoint
         for process in running:
@@ -457,19 +460,26 @@ def next_to_start(waiting: list[Run], can_start, kind: dict[Run, str]) -> Run | 
 _KIND_NAMES = {"random": "random-policy evaluation", "train": "training", "evaluate": "borrowed-weights evaluation"}
 
 
+def _job(run: Run, kind: dict[Run, str]) -> str:
+    """What the ETA counts a job as: a training by its cell (the ablation's cells differ tenfold in cost), any
+    other job by its kind."""
+    return f"train {run.cell.name}" if kind[run] == "train" else kind[run]
+
+
 def eta(pending: list[str], durations: dict[str, list[float]], jobs: int) -> str:
-    """The progress line's estimate: each pending job (its kind: random, train or evaluate) at the mean time of
-    its kind so far, `jobs` at a time. A kind none of whose jobs has finished yet is counted at the shortest
-    mean known, so the estimate is then a lower bound, and says so: before the first training finishes, the
-    one-minute random-policy evaluations would otherwise promise a suite of hours in an hour."""
+    """The progress line's estimate: each pending job at the mean time of its kind so far (random, train or
+    evaluate; a training "train <cell>" at its cell's mean once one of that cell has finished), `jobs` at a time.
+    A kind none of whose jobs has finished yet is counted at the shortest mean known, so the estimate is then a
+    lower bound, and says so: before the first training finishes, the one-minute random-policy evaluations would
+    otherwise promise a suite of hours in an hour."""
     known = {k: sum(ds) / len(ds) for k, ds in durations.items() if ds}
     if not pending:
         return "ETA 0 min"
     if not known:
         return "ETA unknown"
     floor = min(known.values())
-    minutes = sum(known.get(k, floor) for k in pending) / jobs / 60
-    unmeasured = sorted({k for k in pending if k not in known})
+    minutes = sum(known.get(k, known.get(k.split()[0], floor)) for k in pending) / jobs / 60
+    unmeasured = sorted({k.split()[0] for k in pending if k.split()[0] not in known})
     if not unmeasured:
         return f"ETA {minutes:.0f} min"
     return f"ETA at least {minutes:.0f} min (no {', '.join(_KIND_NAMES[k] for k in unmeasured)} has finished yet)"
