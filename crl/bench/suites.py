@@ -12,6 +12,8 @@ every run from whatever has finished in the suite's folder, this command's runs 
 Runs that would train the same weights are trained once: the five tabletop tasks learn from one mixed dataset, so
 (cell, seed) gives the same network whichever task it is evaluated on. The first such run of the plan trains; the
 others evaluate its final checkpoint on their own task's goals (`crl.evaluate`) and say so in `trained-in.json`.
+Each training records its key in `training.json`, so a suite run into the `out=` of another finds the trainings
+that suite finished (`finished_trainings`) and evaluates them in the same way.
 """
 
 from __future__ import annotations
@@ -252,9 +254,15 @@ def finished_trainings(out: Path, suite: Suite) -> dict[str, Run]:
         for record in sorted((out / other).glob(f"*/*/seed*/{TRAINING}")):
             folder = record.parent
             if (folder / "eval.json").is_file() and not (folder / TRAINED_IN).is_file() and folder.name[4:].isdigit():
-                found.setdefault(record.read_text(), Run(folder.parents[1].name, Cell(folder.parent.name),
+                found.setdefault(record.read_text(), Run(folder.parents[1].name, Cell(_cell_named(other, folder)),
                                                          int(folder.name[4:]), folder))
     return found
+
+
+def _cell_named(suite_name: str, folder: Path) -> str:
+    """The name of the cell whose runs a suite keeps in `folder` (`<task>/<cell>/seed<k>`: its name made safe)."""
+    cells = SUITES[suite_name].cells if suite_name in SUITES else ()
+    return next((c.name for c in cells if _safe(c.name) == folder.parent.name), folder.parent.name)
 
 
 def trainer_label(trainer: Run, suite: Suite) -> str:
@@ -652,9 +660,8 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
 def _borrowing(suite: Suite, task: str, cell: str, trainer: Path) -> tuple[str, str]:
     """A borrowed run's clause of the provenance: whose runs trained its weights, and the run's own name, the cell
     named only where it differs from its trainer's and the suite only where it is another."""
-    other, source_task = trainer.parents[2].name, trainer.parents[1].name
-    source_cell = next((c.name for c in SUITES[other].cells if _safe(c.name) == trainer.parent.name),
-                       trainer.parent.name) if other in SUITES else trainer.parent.name
+    other = trainer.parents[2].name
+    source_task, source_cell = trainer.parents[1].name, _cell_named(other, trainer)
     if other == suite.name and source_cell == cell:
         return f"{source_task}'s", f"{task}'s"
     return (f"{source_task}'s {source_cell} runs" + ("" if other == suite.name else f" of the {other} suite"),
