@@ -383,6 +383,30 @@ def test_the_ablations_reference_and_each_sweeps_default_are_the_comparisons_sta
                     "dataset_size": ["fraction=1.0"]}
 
 
+def test_only_finished_trainings_of_other_suites_are_offered_for_borrowing(tmp_path):
+    """A run still training, a run that itself evaluated borrowed weights, and the suite's own runs are not
+    trainings another run can borrow; a finished one is, under its key and with its cell's own name."""
+    from crl.bench.suites import TRAINED_IN, TRAINING, finished_trainings
+
+    def run_folder(suite, cell, seed, key, finished=True, borrowed=False):
+        folder = tmp_path / suite / "drawer" / cell / f"seed{seed}"
+        folder.mkdir(parents=True)
+        (folder / TRAINING).write_text(key)
+        if finished:
+            (folder / "eval.json").write_text("{}")
+        if borrowed:
+            (folder / TRAINED_IN).write_text(json.dumps({"folder": "elsewhere"}))
+        return folder
+
+    done = run_folder("ablation", "mlp_1024_4_", 0, "k1")
+    run_folder("ablation", "mlp_1024_4_", 1, "k2", finished=False)
+    run_folder("ablation", "stable_crl", 0, "k3", borrowed=True)
+    run_folder("comparison", "stable_crl", 0, "k4")
+    found = finished_trainings(tmp_path, SUITES["comparison"])
+    assert list(found) == ["k1"]
+    assert (found["k1"].folder, found["k1"].cell.name, found["k1"].seed) == (done, "mlp(1024,4)", 0)
+
+
 def test_a_suite_run_into_the_out_of_another_evaluates_the_weights_that_suite_trained(tmp_path, capsys):
     """The ablation's reference cell composes the same config as the comparison's stable CRL run on drawer: run
     into the same out=, the ablation evaluates those weights instead of training them again, and its report is the
