@@ -83,20 +83,28 @@ def suite_figures(suite, table: list[dict], rows: list[dict], folder: Path) -> l
     return written
 
 
+def seed_error_bars(rows: list[dict]) -> list[float]:
+    """Each bar's error bar: the std over seeds, none (NaN) where one seed gives no spread to show, so that a bar
+    on one seed is not drawn as a bar with no spread."""
+    return [t["std"] if t["n"] > 1 else math.nan for t in rows]
+
+
 def _bars(suite, table: list[dict], folder: Path) -> Path:
     tasks = list(dict.fromkeys(t["task"] for t in table))
     cells = [c.name for c in suite.cells if any(t["cell"] == c.name for t in table)]
     fig, ax = plt.subplots(figsize=(max(5.0, 1.2 + 0.45 * len(tasks) * len(cells)), 3.6))
     width = 0.8 / max(1, len(cells))
     for j, cell in enumerate(cells):
-        xs, means, stds = [], [], []
+        xs, mine = [], []
         for i, task in enumerate(tasks):
             for t in table:
                 if t["task"] == task and t["cell"] == cell:
                     xs.append(i + (j - (len(cells) - 1) / 2) * width)
-                    means.append(t["mean"])
-                    stds.append(t["std"])
-        ax.bar(xs, means, width * 0.95, yerr=stds, capsize=2, label=cell)
+                    mine.append(t)
+        ax.bar(xs, [t["mean"] for t in mine], width * 0.95, yerr=seed_error_bars(mine), capsize=2, label=cell)
+        if len({t["n"] for t in table}) > 1:  # a suite part-way through: say which bars stand on fewer seeds
+            for x, t in zip(xs, mine, strict=True):
+                ax.text(x, t["mean"] + t["std"] + 0.01, f"n={t['n']}", ha="center", va="bottom", fontsize=5)
     for i, task in enumerate(tasks):
         randoms = [t["random"] for t in table if t["task"] == task and t["random"] is not None]
         if randoms:
@@ -118,7 +126,7 @@ def _sweep(suite, table: list[dict], folder: Path) -> Path:
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for task in dict.fromkeys(t["task"] for t in table):
         mine = sorted((t for t in table if t["task"] == task), key=lambda t: t["x"])
-        ax.errorbar([t["x"] for t in mine], [t["mean"] for t in mine], yerr=[t["std"] for t in mine], marker="o",
+        ax.errorbar([t["x"] for t in mine], [t["mean"] for t in mine], yerr=seed_error_bars(mine), marker="o",
                     capsize=3, label=f"{task}: success")
         accuracy = [(t["x"], t["binary_accuracy"]) for t in mine if t["binary_accuracy"] is not None]
         if accuracy and suite.name == "dataset_size":

@@ -1,6 +1,8 @@
 """The learning-curve figure shows what results note 2 says to read: categorical accuracy against its chance line,
 success on [0, 1] with the random policy as a line, and losses of different scales on their own axes."""
 
+import math
+
 import matplotlib.pyplot as plt
 
 from crl.plots import learning_curve, learning_curve_figure
@@ -76,3 +78,10 @@ def test_rollout_gifs_reach_wandb_as_videos(tmp_path, monkeypatch):
     log_videos([logger], [gif], step=11)
     [(data, step)] = logged
     assert step == 11 and isinstance(data["eval/video/goal_03"], wandb.Video)
+
+
+def test_a_bar_on_one_seed_has_no_error_bar_rather_than_a_zero_one():
+    from crl.plots import seed_error_bars
+
+    bars = seed_error_bars([{"std": 0.15, "n": 3}, {"std": 0.0, "n": 1}, {"std": 0.0, "n": 2}])
+    assert bars[0] == 0.15 and math.isnan(bars[1]) and bars[2] == 0.0  # two equal seeds: a real zero spread
