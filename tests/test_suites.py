@@ -481,17 +481,18 @@ def test_the_eta_counts_each_kind_at_its_mean_and_says_when_it_is_only_a_lower_b
     from crl.bench.suites import eta
 
     minute = 60.0
-    durations = {"random": [1 * minute, 3 * minute], "train": [], "evaluate": []}
+    train, random, evaluate = ("train", "stable_crl"), ("random", None), ("evaluate", None)
+    durations = {random: [1 * minute, 3 * minute]}
     # two trainings and a random evaluation pending, two at a time; no training has finished, so each is
     # counted at the shortest mean known (random's 2 min): (2 + 2 + 2) / 2 = 3 min, and the line says so
-    assert eta(["train", "train", "random"], durations, jobs=2) == (
+    assert eta([train, train, random], durations, jobs=2) == (
         "ETA at least 3 min (no training has finished yet)")
-    durations["train"] = [40 * minute]
-    assert eta(["train", "train", "random"], durations, jobs=2) == "ETA 41 min"  # (40 + 40 + 2) / 2
-    assert eta(["evaluate"], durations, jobs=1) == (
+    durations[train] = [40 * minute]
+    assert eta([train, train, random], durations, jobs=2) == "ETA 41 min"  # (40 + 40 + 2) / 2
+    assert eta([evaluate], durations, jobs=1) == (
         "ETA at least 2 min (no borrowed-weights evaluation has finished yet)")
     assert eta([], durations, jobs=2) == "ETA 0 min"
-    assert eta(["train"], {"random": [], "train": [], "evaluate": []}, jobs=1) == "ETA unknown"
+    assert eta([train], {}, jobs=1) == "ETA unknown"
 
 
 def test_the_eta_counts_a_training_at_its_cells_mean_once_one_of_that_cell_has_finished():
@@ -500,10 +501,9 @@ def test_the_eta_counts_a_training_at_its_cells_mean_once_one_of_that_cell_has_f
     from crl.bench.suites import eta
 
     minute = 60.0
-    durations = {"random": [], "train": [20 * minute, 100 * minute], "evaluate": [],
-                 "train stable_crl": [20 * minute], "train mlp(2048,4)": [100 * minute]}
-    assert eta(["train mlp(2048,4)", "train stable_crl", "train no_layernorm"], durations, jobs=1) == (
-        "ETA 180 min")  # 100 + 20 + the mean training's 60
+    durations = {("train", "stable_crl"): [20 * minute], ("train", "mlp(2048,4)"): [100 * minute]}
+    assert eta([("train", "mlp(2048,4)"), ("train", "stable_crl"), ("train", "no_layernorm")], durations,
+               jobs=1) == "ETA 180 min"  # 100 + 20 + the mean training's 60
 
 
 def test_runs_side_by_side_share_the_cores_unless_the_user_chose_threads():

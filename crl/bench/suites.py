@@ -373,7 +373,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
         + (f" ({outside} evaluate weights another suite trained in {out})" if outside else "")
         + f", preset {preset}, into {out / suite.name}" + (f", {jobs} at a time" if jobs > 1 else ""))
     waiting, running, failed = list(todo), {}, set()
-    durations: dict[str, list[float]] = {"random": [], "train": [], "evaluate": []}
+    durations: dict[Job, list[float]] = {}
     kind = {r: "random" if r.cell is RANDOM else "evaluate" if r in source else "train" for r in todo}
     table = None
     previous = _stop_on_sigterm()
@@ -423,9 +423,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
             run, logfile, stream, start = running.pop(done)
             stream.close()
             took = time.time() - start
-            durations[kind[run]].append(took)
-            if kind[run] == "train":
-                durations.setdefault(_job(run, kind), []).append(took)
+            durations.setdefault(_job(run, kind), []).append(took)
             _add_wall_time(run.folder, took, jobs)
             if kind[run] == "random":
                 report = run.folder / "eval.json"
@@ -440,7 +438,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
                 failed.add(run)
             status = (f"success {success:.2f}" if success is not None
                       else f"FAILED (exit {done.returncode}; log {logfile})")
-            count = sum(len(durations[k]) for k in _KIND_NAMES)
+            count = sum(len(ds) for ds in durations.values())
             log(f"[{count}/{len(todo)}] {label}: {status}, {how} in {took / 60:.1f} min; "
                 + eta([_job(r, kind) for r in [*waiting, *(r for r, *_ in running.values())]], durations, jobs))
             table = aggregate(suite, reported, out / suite.name)  # after every run: a stopped suite keeps its table
@@ -468,26 +466,36 @@ def next_to_start(waiting: list[Run], can_start, kind: dict[Run, str]) -> Run | 
 _KIND_NAMES = {"random": "random-policy evaluation", "train": "training", "evaluate": "borrowed-weights evaluation"}
 
 
-def _job(run: Run, kind: dict[Run, str]) -> str:
-    """What the ETA counts a job as: a training by its cell (the ablation's cells differ tenfold in cost), any
-    other job by its kind."""
-    return f"train {run.cell.name}" if kind[run] == "train" else kind[run]
+Job = tuple[str, str | None]  # what the ETA times a job as: its kind, and a training's cell
 
 
-def eta(pending: list[str], durations: dict[str, list[float]], jobs: int) -> str:
-    """The progress line's estimate: each pending job at the mean time of its kind so far (random, train or
-    evaluate; a training "train <cell>" at its cell's mean once one of that cell has finished), `jobs` at a time.
-    A kind none of whose jobs has finished yet is counted at the shortest mean known, so the estimate is then a
-    lower bound, and says so: before the first training finishes, the one-minute random-policy evaluations would
-    otherwise promise a suite of hours in an hour."""
-    known = {k: sum(ds) / len(ds) for k, ds in durations.items() if ds}
+def _job(run: Run, kind: dict[Run, str]) -> Job:
+    """A training is timed by its cell (the ablation's cells differ tenfold in cost), any other job by its kind."""
+    return kind[run], run.cell.name if kind[run] == "train" else None
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values)
+
+
+def eta(pending: list[Job], durations: dict[Job, list[float]], jobs: int) -> str:
+    """The progress line's estimate: each pending job at the mean time of the same jobs so far (a training at its
+    cell's), or else of its kind (random, train or evaluate), `jobs` at a time. A kind none of whose jobs has
+    finished yet is counted at the shortest mean known, so the estimate is then a lower bound, and says so: before
+    the first training finishes, the one-minute random-policy evaluations would otherwise promise a suite of hours
+    in an hour."""
+    of_kind: dict[str, list[float]] = {}
+    for (kind, _), ds in durations.items():
+        of_kind.setdefault(kind, []).extend(ds)
+    by_kind = {k: _mean(ds) for k, ds in of_kind.items() if ds}
     if not pending:
         return "ETA 0 min"
-    if not known:
+    if not by_kind:
         return "ETA unknown"
-    floor = min(known.values())
-    minutes = sum(known.get(k, known.get(k.split()[0], floor)) for k in pending) / jobs / 60
-    unmeasured = sorted({k.split()[0] for k in pending if k.split()[0] not in known})
+    floor = min(by_kind.values())
+    minutes = sum(_mean(durations[job]) if durations.get(job) else by_kind.get(job[0], floor)
+                  for job in pending) / jobs / 60
+    unmeasured = sorted({kind for kind, _ in pending if kind not in by_kind})
     if not unmeasured:
         return f"ETA {minutes:.0f} min"
     return f"ETA at least {minutes:.0f} min (no {', '.join(_KIND_NAMES[k] for k in unmeasured)} has finished yet)"
