@@ -420,7 +420,11 @@ def test_a_suite_run_into_the_out_of_another_evaluates_the_weights_that_suite_tr
     assert main(["suite=comparison", "preset=smoke", "seeds=1", f"out={out}", "tasks=drawer", "cells=stable_crl",
                  *small]) == 0
     trained = out / "comparison" / "drawer" / "stable_crl" / "seed0"
-    assert (trained / "training.json").is_file()
+    key = (trained / "training.json").read_text()
+    # the key is the one the run trained under: the same command with other threads (jobs=2) keeps it
+    assert main(["suite=comparison", "preset=smoke", "seeds=1", f"out={out}", "tasks=drawer", "cells=stable_crl",
+                 *small, "jobs=2"]) == 0
+    assert (trained / "training.json").read_text() == key
     capsys.readouterr()
     assert main(["suite=ablation", "preset=smoke", "seeds=1", f"out={out}", "cells=stable_crl", *small]) == 0
     log = capsys.readouterr().out

@@ -259,6 +259,11 @@ def finished_trainings(out: Path, suite: Suite) -> dict[str, Run]:
     return found
 
 
+def _suite_of(folder: Path) -> str:
+    """The suite a run folder (`<out>/<suite>/<task>/<cell>/seed<k>`) belongs to."""
+    return folder.parents[2].name
+
+
 def _cell_named(suite_name: str, folder: Path) -> str:
     """The name of the cell whose runs a suite keeps in `folder` (`<task>/<cell>/seed<k>`: its name made safe)."""
     cells = SUITES[suite_name].cells if suite_name in SUITES else ()
@@ -267,7 +272,7 @@ def _cell_named(suite_name: str, folder: Path) -> str:
 
 def trainer_label(trainer: Run, suite: Suite) -> str:
     """Whose weights a run evaluates, as its progress line says: a task of this suite, or another suite's run."""
-    other = trainer.folder.parents[2].name
+    other = _suite_of(trainer.folder)
     return trainer.task if other == suite.name else f"{other} {trainer.label}"
 
 
@@ -363,12 +368,14 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
     randoms = random_runs(runs, extra)
     shared = [*resources_per_job(jobs, extra), *(["eval.random_baseline=false"] if randoms else [])]
     source, keys = shared_trainings(runs, preset, [*extra, *shared], finished_trainings(out, suite))
-    for run, key in keys.items():  # so that another suite run into the same out= can find this training
-        run.folder.mkdir(parents=True, exist_ok=True)
-        (run.folder / TRAINING).write_text(key)
+    for run, key in keys.items():  # so that another suite run into the same out= can find this training; the key
+        record = run.folder / TRAINING  # it started under (a later command's jobs= can change the threads in it)
+        if not record.is_file():
+            run.folder.mkdir(parents=True, exist_ok=True)
+            record.write_text(key)
     todo = [r for r in [*randoms, *runs] if not (r.folder / "eval.json").is_file()]
     finished = sum((r.folder / "eval.json").is_file() for r in runs)
-    outside = sum(s.folder.parents[2] != out / suite.name for s in source.values())
+    outside = sum(_suite_of(trainer.folder) != suite.name for trainer in source.values())
     log(f"{suite.name}: {len(runs)} runs ({finished} finished), {len(runs) - len(source)} of them trained"
         + (f" ({outside} evaluate weights another suite trained in {out})" if outside else "")
         + f", preset {preset}, into {out / suite.name}" + (f", {jobs} at a time" if jobs > 1 else ""))
@@ -668,7 +675,7 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
 def _borrowing(suite: Suite, task: str, cell: str, trainer: Path) -> tuple[str, str]:
     """A borrowed run's clause of the provenance: whose runs trained its weights, and the run's own name, the cell
     named only where it differs from its trainer's and the suite only where it is another."""
-    other = trainer.parents[2].name
+    other = _suite_of(trainer)
     source_task, source_cell = trainer.parents[1].name, _cell_named(other, trainer)
     if other == suite.name and source_cell == cell:
         return f"{source_task}'s", f"{task}'s"
