@@ -94,6 +94,7 @@ def _bars(suite, table: list[dict], folder: Path) -> Path:
     cells = [c.name for c in suite.cells if any(t["cell"] == c.name for t in table)]
     fig, ax = plt.subplots(figsize=(max(5.0, 1.2 + 0.45 * len(tasks) * len(cells)), 3.6))
     width = 0.8 / max(1, len(cells))
+    partial = len({t["n"] for t in table}) > 1  # a suite part-way through: say which bars stand on fewer seeds
     for j, cell in enumerate(cells):
         xs, mine = [], []
         for i, task in enumerate(tasks):
@@ -102,7 +103,7 @@ def _bars(suite, table: list[dict], folder: Path) -> Path:
                     xs.append(i + (j - (len(cells) - 1) / 2) * width)
                     mine.append(t)
         ax.bar(xs, [t["mean"] for t in mine], width * 0.95, yerr=seed_error_bars(mine), capsize=2, label=cell)
-        if len({t["n"] for t in table}) > 1:  # a suite part-way through: say which bars stand on fewer seeds
+        if partial:
             for x, t in zip(xs, mine, strict=True):
                 ax.text(x, t["mean"] + t["std"] + 0.01, f"n={t['n']}", ha="center", va="bottom", fontsize=5)
     for i, task in enumerate(tasks):
