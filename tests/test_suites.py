@@ -260,7 +260,32 @@ def test_the_provenance_names_every_task_that_borrowed_one_tasks_weights_in_one_
     text = _provenance(suite, {"preset": "state"}, rows, runs)
     assert ("pick_place_table's and push_block_open_drawer's runs evaluate the final weights of drawer's"
             in text)
-    assert "3 of its 3 runs finished, runs at commit abcdef0; up to 2 runs side by side" in text
+    assert "3 of its 3 runs finished, runs started at commit abcdef0; up to 2 runs side by side" in text
+
+
+def test_a_run_continued_across_commits_is_credited_to_every_commit_its_attempts_ran_at(tmp_path):
+    """crl.train keeps the first attempt's run.json and writes run.resume-<time>.json per resume: the table names
+    the commits the runs started at and, apart, those they were resumed at."""
+    from crl.bench.suites import _attempt_commits, _provenance
+
+    trainer = tmp_path / "seed0"
+    trainer.mkdir()
+    for name, commit in (("run.json", "aaaaaaa111"), ("run.resume-20261218-103224.json", "ccccccc333"),
+                         ("run.resume-20261218-091121.json", "bbbbbbb222")):
+        (trainer / name).write_text(json.dumps({"git": {"commit": commit, "dirty": False}}))
+    assert _attempt_commits(trainer) == ("aaaaaaa111", ["bbbbbbb222", "ccccccc333"])  # in the order they ran
+    assert _attempt_commits(tmp_path / "never-trained") == (None, [])
+
+    suite = SUITES["comparison"]
+    runs = plan(suite, "state", 1, tmp_path, tasks=("drawer",), cells=("stable_crl", "gcbc"))
+    rows = [{"task": "drawer", "cell": "stable_crl", "commit": "aaaaaaa111", "resumed_at": ["bbbbbbb222"]},
+            {"task": "drawer", "cell": "gcbc", "commit": "bbbbbbb222", "resumed_at": []}]
+    text = _provenance(suite, {"preset": "state"}, rows, runs)
+    # bbbbbbb started a run, so it is named once, among the starts
+    assert "2 of its 2 runs finished, runs started at commit aaaaaaa, bbbbbbb." in text
+    rows[1]["commit"] = "ddddddd444"
+    assert ("runs started at commit aaaaaaa, ddddddd and resumed at bbbbbbb."
+            in _provenance(suite, {"preset": "state"}, rows, runs))
 
 
 def test_the_provenance_names_the_cell_and_the_suite_a_run_borrowed_from_where_they_differ(tmp_path):

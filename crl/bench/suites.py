@@ -578,10 +578,21 @@ def _read_run(run: Run) -> dict | None:
     wall = run.folder / WALL_TIME
     timing = json.loads(wall.read_text()) if wall.is_file() else {}
     row["wall_min"], row["jobs"] = timing["seconds"] / 60 if timing else None, timing.get("jobs", 1)
-    record = trainer / "run.json"
-    row["commit"] = (json.loads(record.read_text()).get("git") or {}).get("commit") if record.is_file() else None
+    row["commit"], row["resumed_at"] = _attempt_commits(trainer)
     row["binary_accuracy"] = curves["binary_accuracy"][-1][1] if curves["binary_accuracy"] else None
     return row
+
+
+def _attempt_commits(trainer: Path) -> tuple[str | None, list[str]]:
+    """The commit a training started at (its run.json) and those its resumed attempts ran at (crl.train writes a
+    run.resume-<time>.json per resume), so that a run continued across commits is not credited to its first alone."""
+    def commit(path: Path) -> str | None:
+        return (json.loads(path.read_text()).get("git") or {}).get("commit")
+
+    record = trainer / "run.json"
+    started = commit(record) if record.is_file() else None
+    resumed = [c for path in sorted(trainer.glob("run.resume-*.json")) if (c := commit(path))]
+    return started, resumed
 
 
 def _task_random(run: Run) -> dict:
@@ -654,6 +665,7 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
     command = " ".join(["python -m crl.bench", f"suite={suite.name}", f"seeds={len({r.seed for r in runs})}",
                         f"preset={preset}", *restrict, *setting.get("overrides", [])])
     commits = sorted({r["commit"][:7] for r in rows if r.get("commit")})
+    resumed = sorted({c[:7] for r in rows for c in r.get("resumed_at", ())} - set(commits))
     most = max(r.get("jobs", 1) for r in rows)
     borrowed: dict[str, list[str]] = {}  # whose weights were borrowed: the runs that borrowed them
     for row in rows:
@@ -667,7 +679,8 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
               + " (the same config and dataset give the same weights); their wall time is the evaluation alone."
               ) if borrowed else ""
     return (f"`{command} out=<dir>` (preset `{preset}`: `{' '.join(PRESETS[preset])}`): {len(rows)} of its "
-            f"{len(runs)} runs finished" + (f", runs at commit {', '.join(commits)}" if commits else "")
+            f"{len(runs)} runs finished" + (f", runs started at commit {', '.join(commits)}" if commits else "")
+            + (f" and resumed at {', '.join(resumed)}" if resumed else "")
             + (f"; up to {most} runs side by side (`jobs={most}`), each on its share of the cores" if most > 1 else "")
             + "." + shared)
 
