@@ -134,7 +134,7 @@ def test_the_aggregate_gives_mean_and_std_over_seeds_per_cell_with_groups_random
     folder = tmp_path / "comparison"
     md = (folder / "results.md").read_text()
     assert "| stable_crl | 0.50 ± 0.14 | 0.80 | 0.30 | 0.34 | 0.850 | 4.5 | 2 |" in md  # (6 + 3 min) / 2
-    assert "| gcbc | 0.20 ± 0.00 | 0.50 | 0.00 | 0.34 |  |  | 1 |" in md
+    assert "| gcbc | 0.20 | 0.50 | 0.00 | 0.34 |  |  | 1 |" in md
     # the command of the whole plan, not of what has finished so far
     assert ("`python -m crl.bench suite=comparison seeds=2 preset=state tasks=drawer cells=stable_crl,gcbc "
             "trainer.max_steps=30 out=<dir>` (preset `state`: `experiment=state`): 3 of its 4 runs finished") in md
@@ -242,7 +242,7 @@ def test_the_comparison_table_ends_with_the_papers_claims(tmp_path):
     aggregate(suite, runs, tmp_path / "comparison")
     md = (tmp_path / "comparison" / "results.md").read_text()
     assert ("| push_block_close_drawer | worse than GC-IQL (Fig. 3; the block occludes the handle) | stable_crl "
-            "0.10 ± 0.00 against gciql 0.30 ± 0.00: behind on 1 seed (no spread measured) |") in md
+            "0.10 against gciql 0.30: behind on 1 seed (no spread measured) |") in md
     assert "| push_block_close_drawer | worse than GCBC (Fig. 3) | not measured |" in md
     assert "| drawer |" not in md.split("## Against the paper")[1]  # only the tasks that ran
 

@@ -723,8 +723,12 @@ def check_claim(claim: Claim, table: list[dict]) -> str:
     else:
         kept = side == claim.expected or (claim.expected, side) == ("not behind", "ahead")
         verdict = ("reproduced" if kept else "contradicted") + f" ({side} beyond the seed spread)"
-    return (f"{REFERENCE} {ref['mean']:.2f} ± {ref['std']:.2f} against {other['cell']} {other['mean']:.2f} ± "
-            f"{other['std']:.2f}: {verdict}")
+    return f"{REFERENCE} {_success_text(ref)} against {other['cell']} {_success_text(other)}: {verdict}"
+
+
+def _success_text(row: dict) -> str:
+    """A cell's success as mean ± std, or the bare value on one seed, where a std of 0.00 would read as no spread."""
+    return f"{row['mean']:.2f}" if row["n"] < 2 else f"{row['mean']:.2f} ± {row['std']:.2f}"
 
 
 def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], setting: dict | None = None,
@@ -744,7 +748,7 @@ def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], set
                   + " |",
                   "| " + " | ".join(["---"] * (6 + len(groups))) + " |"]
         for t in (t for t in table if t["task"] == task):
-            cells = [t["cell"], f"{t['mean']:.2f} ± {t['std']:.2f}",
+            cells = [t["cell"], _success_text(t),
                      *[f"{t['groups'][g]:.2f}" if g in t["groups"] else "" for g in groups],
                      "" if t["random"] is None else f"{t['random']:.2f}",
                      "" if t["binary_accuracy"] is None else f"{t['binary_accuracy']:.3f}",
