@@ -535,6 +535,20 @@ def test_the_eta_counts_a_training_at_its_cells_mean_once_one_of_that_cell_has_f
                jobs=1) == "ETA 180 min"  # 100 + 20 + the mean training's 60
 
 
+def test_the_eta_counts_a_running_job_at_what_is_left_of_it():
+    """Two trainings side by side: when one finishes, the other, 95 of its expected 98 minutes in, is counted at the
+    3 minutes left, not at 98 (which, halved for two jobs, read "ETA 49 min" a minute before the suite ended); one
+    running past its mean counts nothing."""
+    from crl.bench.suites import eta
+
+    minute = 60.0
+    durations = {("train", "no_layernorm"): [98 * minute]}
+    assert eta([], durations, jobs=1, running=[(("train", "no_layernorm"), 95 * minute)]) == "ETA 3 min"
+    assert eta([("train", "no_layernorm")], durations, jobs=2,
+               running=[(("train", "no_layernorm"), 120 * minute)]) == "ETA 49 min"  # (98 + 0) / 2
+    assert eta([], durations, jobs=1, running=[(("train", "no_augmentation"), 10 * minute)]) == "ETA 88 min"
+
+
 def test_runs_side_by_side_share_the_cores_unless_the_user_chose_threads():
     from crl.bench.suites import resources_per_job
 

@@ -447,7 +447,8 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
                       else f"FAILED (exit {done.returncode}; log {logfile})")
             count = sum(len(ds) for ds in durations.values())
             log(f"[{count}/{len(todo)}] {label}: {status}, {how} in {took / 60:.1f} min; "
-                + eta([_job(r, kind) for r in [*waiting, *(r for r, *_ in running.values())]], durations, jobs))
+                + eta([_job(r, kind) for r in waiting], durations, jobs,
+                      running=[(_job(r, kind), time.time() - began) for r, _, _, began in running.values()]))
             table = aggregate(suite, reported, out / suite.name)  # after every run: a stopped suite keeps its table
     finally:  # Ctrl-C reaches the runs too; a suite stopped otherwise stops its runs, which then checkpoint
         for process in running:
@@ -485,24 +486,30 @@ def _mean(values: list[float]) -> float:
     return sum(values) / len(values)
 
 
-def eta(pending: list[Job], durations: dict[Job, list[float]], jobs: int) -> str:
+def eta(pending: list[Job], durations: dict[Job, list[float]], jobs: int,
+        running: list[tuple[Job, float]] = ()) -> str:
     """The progress line's estimate: each pending job at the mean time of the same jobs so far (a training at its
-    cell's), or else of its kind (random, train or evaluate), `jobs` at a time. A kind none of whose jobs has
-    finished yet is counted at the shortest mean known, so the estimate is then a lower bound, and says so: before
-    the first training finishes, the one-minute random-policy evaluations would otherwise promise a suite of hours
-    in an hour."""
+    cell's), or else of its kind (random, train or evaluate), `jobs` at a time; a running job (with the seconds it
+    has run) at what is left of that, so that a run about to finish beside the one just finished is not counted
+    whole. A kind none of whose jobs has finished yet is counted at the shortest mean known, so the estimate is
+    then a lower bound, and says so: before the first training finishes, the one-minute random-policy evaluations
+    would otherwise promise a suite of hours in an hour."""
     of_kind: dict[str, list[float]] = {}
     for (kind, _), ds in durations.items():
         of_kind.setdefault(kind, []).extend(ds)
     by_kind = {k: _mean(ds) for k, ds in of_kind.items() if ds}
-    if not pending:
+    jobs_left = [*((job, 0.0) for job in pending), *running]
+    if not jobs_left:
         return "ETA 0 min"
     if not by_kind:
         return "ETA unknown"
     floor = min(by_kind.values())
-    minutes = sum(_mean(durations[job]) if durations.get(job) else by_kind.get(job[0], floor)
-                  for job in pending) / jobs / 60
-    unmeasured = sorted({kind for kind, _ in pending if kind not in by_kind})
+
+    def expected(job: Job) -> float:
+        return _mean(durations[job]) if durations.get(job) else by_kind.get(job[0], floor)
+
+    minutes = sum(max(expected(job) - ran, 0.0) for job, ran in jobs_left) / jobs / 60
+    unmeasured = sorted({kind for (kind, _), _ in jobs_left if kind not in by_kind})
     if not unmeasured:
         return f"ETA {minutes:.0f} min"
     return f"ETA at least {minutes:.0f} min (no {', '.join(_KIND_NAMES[k] for k in unmeasured)} has finished yet)"
