@@ -26,13 +26,17 @@ def _is_launched_rank() -> bool:
     return int(os.environ.get("LOCAL_RANK", "0")) > 0 or int(os.environ.get("NODE_RANK", "0")) > 0
 
 
+def _now_stamp() -> str:
+    """The time in file names (run folders, resumed attempts' records): sorts as it reads."""
+    return _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
 def resolve_run_dir(cfg: DictConfig) -> Path:
     if _is_launched_rank() and os.environ.get(RUN_DIR_ENV):
         return Path(os.environ[RUN_DIR_ENV])
     if cfg.run_dir:
         return Path(cfg.run_dir).expanduser()
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{cfg.experiment}-{cfg.task.name}-{cfg.algo.name}-{stamp}"
+    return Path("runs") / f"{cfg.experiment}-{cfg.task.name}-{cfg.algo.name}-{_now_stamp()}"
 
 
 def holds_a_run(run_dir: Path) -> bool:
@@ -137,8 +141,7 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
     run_dir.mkdir(parents=True, exist_ok=True)
     config_file = run_dir / "config.yaml"
     if config_file.exists():  # resuming: keep the original, record what this leg ran with beside it
-        stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        config_file = run_dir / f"config.resume-{stamp}.yaml"
+        config_file = run_dir / f"config.resume-{_now_stamp()}.yaml"
     config_file.write_text(to_yaml(cfg))
     os.environ[RUN_DIR_ENV] = str(run_dir)
     return run_dir
@@ -210,10 +213,13 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
     return build_at_effective_precision(cfg, construct)  # config.yaml and the checkpoint record what ran
 
 
+RUN_RECORD = "run.json"  # the first attempt's record, kept as written; each resume writes its own beside it
+RESUME_RECORD = "run.resume-{}.json"  # formatted with the resume's time, so that names sort in the order they ran
+
+
 def record_provenance(run_dir: Path, argv: list[str]) -> None:
     """run.json beside config.yaml: the command line, the git commit (and whether the tree was dirty), the
     versions of the packages a result depends on, and when it started."""
-    import datetime
     import importlib.metadata
     import json
     import subprocess
@@ -235,9 +241,16 @@ def record_provenance(run_dir: Path, argv: list[str]) -> None:
     status = git("status", "--porcelain")
     record = {"command": " ".join(["python -m crl.train", *argv]), "argv": argv,
               "git": {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None},
-              "versions": versions, "started": datetime.datetime.now().isoformat(timespec="seconds")}
-    name = "run.json" if not (run_dir / "run.json").exists() else f"run.resume-{_dt.datetime.now():%Y%m%d-%H%M%S}.json"
-    (run_dir / name).write_text(json.dumps(record, indent=1))
+              "versions": versions, "started": _dt.datetime.now().isoformat(timespec="seconds")}
+    first = run_dir / RUN_RECORD
+    path = first if not first.exists() else run_dir / RESUME_RECORD.format(_now_stamp())
+    path.write_text(json.dumps(record, indent=1))
+
+
+def run_records(run_dir: Path) -> tuple[Path | None, list[Path]]:
+    """A run's attempt records: the first attempt's (None if it never started) and its resumes', in time order."""
+    first = run_dir / RUN_RECORD
+    return (first if first.is_file() else None), sorted(run_dir.glob(RESUME_RECORD.format("*")))
 
 
 def check_batch_size(cfg: DictConfig, datamodule) -> None:

@@ -591,15 +591,15 @@ def _read_run(run: Run) -> dict | None:
 
 
 def _attempt_commits(trainer: Path) -> tuple[str | None, list[str]]:
-    """The commit a training started at (its run.json) and those its resumed attempts ran at (crl.train writes a
-    run.resume-<time>.json per resume), so that a run continued across commits is not credited to its first alone."""
+    """The commit a training started at and those its resumed attempts ran at (`crl.train.run_records`), so that a
+    run continued across commits is not credited to its first alone."""
+    from crl.train import run_records
+
     def commit(path: Path) -> str | None:
         return (json.loads(path.read_text()).get("git") or {}).get("commit")
 
-    record = trainer / "run.json"
-    started = commit(record) if record.is_file() else None
-    resumed = [c for path in sorted(trainer.glob("run.resume-*.json")) if (c := commit(path))]
-    return started, resumed
+    first, resumes = run_records(trainer)
+    return (commit(first) if first else None), [c for path in resumes if (c := commit(path))]
 
 
 def _task_random(run: Run) -> dict:
