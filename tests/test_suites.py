@@ -303,6 +303,31 @@ def test_the_provenance_names_the_cell_and_the_suite_a_run_borrowed_from_where_t
             "suite; drawer's mlp(256,2) runs evaluate the final weights of drawer's stable_crl runs ") in text
 
 
+def test_a_cell_list_splits_at_the_commas_outside_a_cells_parentheses():
+    from crl.bench.suites import split_names
+
+    assert split_names("stable_crl,mlp(256,2),init=1e-4") == ("stable_crl", "mlp(256,2)", "init=1e-4")
+    assert split_names("mlp(1024,4),,no_layernorm,") == ("mlp(1024,4)", "no_layernorm")
+
+
+def test_the_cli_takes_an_mlp_cell_and_names_only_the_unknown_cell(tmp_path, capsys):
+    from crl.bench import main
+
+    assert main(["suite=ablation", "preset=cpu", f"out={tmp_path}", "cells=mlp(256,2),bogus"]) == 2
+    err = capsys.readouterr().err
+    assert "cells: bogus not in suite ablation" in err and "mlp(256,2)" in err.split("its cells:")[1]
+    assert not (tmp_path / "ablation").exists()  # refused before anything is written
+
+
+def test_the_tables_command_quotes_a_cell_list_with_parentheses_for_the_shell(tmp_path):
+    from crl.bench.suites import _provenance
+
+    suite = SUITES["ablation"]
+    runs = plan(suite, "cpu", 1, tmp_path, cells=("stable_crl", "mlp(256,2)"))
+    text = _provenance(suite, {"preset": "cpu"}, [{"task": "drawer", "cell": "stable_crl"}], runs)
+    assert "preset=cpu 'cells=stable_crl,mlp(256,2)' out=<dir>" in text
+
+
 def test_a_sweep_figure_is_drawn_against_the_swept_value(tmp_path):
     suite = SUITES["dataset_size"]
     runs = plan(suite, "state", 1, tmp_path)

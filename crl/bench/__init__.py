@@ -8,7 +8,8 @@
     python -m crl.bench suite=<experiment suite> seeds=3 preset=<cpu|state|paper|smoke> out=<dir> [overrides]
         a grid of training runs, resumable, aggregated into results.csv, results.md and figures:
         comparison (the paper's Fig. 3), ablation (Fig. 2), batch_size, repr_dim, init_range, dataset_size;
-        `tasks=drawer,reach` and `cells=stable_crl,gcbc` restrict a suite to some of its tasks and cells; an out=
+        `tasks=drawer,reach` and `cells=stable_crl,gcbc` restrict a suite to some of its tasks and cells (quote
+        a cell named with parentheses for the shell: 'cells=stable_crl,mlp(256,2)'); an out=
         holding the suite's results of another preset or other overrides is refused unless overwrite=true;
         `jobs=2` runs two at a time, sharing the cores (perf.threads, eval.workers) unless those are given
 
@@ -118,9 +119,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         suite, warmup, action_dim = own["suite"], own["bench.warmup"], own["bench.action_dim"]
         if suite not in TIMING_SUITES:
-            from crl.bench.suites import run_suite
+            from crl.bench.suites import run_suite, split_names
 
-            tasks, cells = (tuple(x for x in own[k].split(",") if x) if own[k] else None for k in ("tasks", "cells"))
+            tasks, cells = (split_names(own[k]) if own[k] else None for k in ("tasks", "cells"))
             try:
                 run_suite(suite, own["preset"], own["seeds"], own["out"], rest, tasks, cells, own["overwrite"],
                           jobs=own["jobs"])

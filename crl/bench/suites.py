@@ -22,6 +22,8 @@ import csv
 import json
 import math
 import os
+import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -127,6 +129,12 @@ class Run:
     @property
     def label(self) -> str:
         return f"{self.task} {self.cell.name} seed {self.seed}"
+
+
+def split_names(text: str) -> tuple[str, ...]:
+    """The names of a `tasks=` or `cells=` list: split at the commas outside parentheses, since a cell's name can
+    hold one (`mlp(256,2)`)."""
+    return tuple(name for name in re.split(r",(?![^()]*\))", text) if name)
 
 
 def plan(suite: Suite, preset: str, seeds: int, out: Path, tasks: tuple[str, ...] | None = None,
@@ -668,7 +676,7 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
     cells = [c.name for c in suite.cells if c.name in {r.cell.name for r in runs}]
     offered = plan(suite, preset, 1, Path("."))  # every task and cell the preset runs: no restriction to name
     restrict = ([f"tasks={','.join(tasks)}"] if set(tasks) != {r.task for r in offered} else []) + (
-        [f"cells={','.join(cells)}"] if set(cells) != {r.cell.name for r in offered} else [])
+        [shlex.quote(f"cells={','.join(cells)}")] if set(cells) != {r.cell.name for r in offered} else [])
     command = " ".join(["python -m crl.bench", f"suite={suite.name}", f"seeds={len({r.seed for r in runs})}",
                         f"preset={preset}", *restrict, *setting.get("overrides", [])])
     commits = sorted({r["commit"][:7] for r in rows if r.get("commit")})
