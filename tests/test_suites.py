@@ -328,6 +328,18 @@ def test_the_tables_command_quotes_a_cell_list_with_parentheses_for_the_shell(tm
     assert "preset=cpu 'cells=stable_crl,mlp(256,2)' out=<dir>" in text
 
 
+def test_the_progress_line_names_the_cell_whose_weights_a_cell_evaluates(tmp_path):
+    """In the ablation at preset=cpu the (256, 2) MLP cell evaluates the reference cell's weights on the same task,
+    so its line names that cell; a task evaluating another task's weights of the same cell names the task."""
+    from crl.bench.suites import trainer_label
+
+    reference, mlp = plan(SUITES["ablation"], "cpu", 1, tmp_path, cells=("stable_crl", "mlp(256,2)"))
+    assert trainer_label(mlp, reference, SUITES["ablation"]) == "drawer stable_crl"
+    drawer, multi_stage = plan(SUITES["comparison"], "cpu", 1, tmp_path, cells=("stable_crl",),
+                               tasks=("drawer", "push_block_open_drawer"))
+    assert trainer_label(multi_stage, drawer, SUITES["comparison"]) == "drawer"
+
+
 def test_a_sweep_figure_is_drawn_against_the_swept_value(tmp_path):
     suite = SUITES["dataset_size"]
     runs = plan(suite, "state", 1, tmp_path)

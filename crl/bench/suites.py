@@ -278,10 +278,13 @@ def _cell_named(suite_name: str, folder: Path) -> str:
     return next((c.name for c in cells if _safe(c.name) == folder.parent.name), folder.parent.name)
 
 
-def trainer_label(trainer: Run, suite: Suite) -> str:
-    """Whose weights a run evaluates, as its progress line says: a task of this suite, or another suite's run."""
+def trainer_label(run: Run, trainer: Run, suite: Suite) -> str:
+    """Whose weights `run` evaluates, as its progress line says: another task of this suite (the cell named where
+    it differs from the run's), or another suite's run."""
     other = _suite_of(trainer.folder)
-    return trainer.task if other == suite.name else f"{other} {trainer.label}"
+    if other != suite.name:
+        return f"{other} {trainer.label}"
+    return trainer.task if trainer.cell.name == run.cell.name else f"{trainer.task} {trainer.cell.name}"
 
 
 def evaluation_command(run: Run, trainer: Run, preset: str, extra: list[str]) -> list[str]:
@@ -448,7 +451,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
                 finished = _read_run(run)
                 success = finished["success"] if finished else None
                 label = run.label
-                how = f"evaluated ({trainer_label(source[run], suite)}'s weights)" if run in source else "trained"
+                how = f"evaluated ({trainer_label(run, source[run], suite)}'s weights)" if run in source else "trained"
             if success is None:
                 failed.add(run)
             status = (f"success {success:.2f}" if success is not None
