@@ -278,13 +278,23 @@ def _cell_named(suite_name: str, folder: Path) -> str:
     return next((c.name for c in cells if _safe(c.name) == folder.parent.name), folder.parent.name)
 
 
+def _whose(suite: Suite, cell: str, trainer: Path) -> tuple[str, str | None, str | None]:
+    """Who trained the weights a run of `cell` evaluates, as a label names them: the trainer's task, its cell (None
+    where it is the run's own and the suite is this one) and its suite (None where it is this one)."""
+    other = _suite_of(trainer)
+    source_cell = _cell_named(other, trainer)
+    same_suite = other == suite.name
+    return trainer.parents[1].name, None if same_suite and source_cell == cell else source_cell, (
+        None if same_suite else other)
+
+
 def trainer_label(run: Run, trainer: Run, suite: Suite) -> str:
     """Whose weights `run` evaluates, as its progress line says: another task of this suite (the cell named where
     it differs from the run's), or another suite's run."""
-    other = _suite_of(trainer.folder)
-    if other != suite.name:
+    task, cell, other = _whose(suite, run.cell.name, trainer.folder)
+    if other:
         return f"{other} {trainer.label}"
-    return trainer.task if trainer.cell.name == run.cell.name else f"{trainer.task} {trainer.cell.name}"
+    return task if cell is None else f"{task} {cell}"
 
 
 def evaluation_command(run: Run, trainer: Run, preset: str, extra: list[str]) -> list[str]:
@@ -706,12 +716,10 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
 def _borrowing(suite: Suite, task: str, cell: str, trainer: Path) -> tuple[str, str]:
     """A borrowed run's clause of the provenance: whose runs trained its weights, and the run's own name, the cell
     named only where it differs from its trainer's and the suite only where it is another."""
-    other = _suite_of(trainer)
-    source_task, source_cell = trainer.parents[1].name, _cell_named(other, trainer)
-    if other == suite.name and source_cell == cell:
+    source_task, source_cell, other = _whose(suite, cell, trainer)
+    if source_cell is None:
         return f"{source_task}'s", f"{task}'s"
-    return (f"{source_task}'s {source_cell} runs" + ("" if other == suite.name else f" of the {other} suite"),
-            f"{task}'s {cell}")
+    return f"{source_task}'s {source_cell} runs" + (f" of the {other} suite" if other else ""), f"{task}'s {cell}"
 
 
 def _and(words: list[str]) -> str:
