@@ -319,13 +319,14 @@ def test_the_cli_takes_an_mlp_cell_and_names_only_the_unknown_cell(tmp_path, cap
     assert not (tmp_path / "ablation").exists()  # refused before anything is written
 
 
-def test_the_tables_command_quotes_a_cell_list_with_parentheses_for_the_shell(tmp_path):
+def test_the_tables_command_quotes_the_arguments_the_shell_needs_quoted_and_only_those(tmp_path):
     from crl.bench.suites import _provenance
 
     suite = SUITES["ablation"]
     runs = plan(suite, "cpu", 1, tmp_path, cells=("stable_crl", "mlp(256,2)"))
-    text = _provenance(suite, {"preset": "cpu"}, [{"task": "drawer", "cell": "stable_crl"}], runs)
-    assert "preset=cpu 'cells=stable_crl,mlp(256,2)' out=<dir>" in text
+    setting = {"preset": "cpu", "overrides": ["trainer.max_steps=5"]}
+    text = _provenance(suite, setting, [{"task": "drawer", "cell": "stable_crl"}], runs)
+    assert "preset=cpu 'cells=stable_crl,mlp(256,2)' trainer.max_steps=5 out=<dir>" in text
 
 
 def test_the_progress_line_names_the_cell_whose_weights_a_cell_evaluates(tmp_path):

@@ -689,9 +689,9 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
     cells = [c.name for c in suite.cells if c.name in {r.cell.name for r in runs}]
     offered = plan(suite, preset, 1, Path("."))  # every task and cell the preset runs: no restriction to name
     restrict = ([f"tasks={','.join(tasks)}"] if set(tasks) != {r.task for r in offered} else []) + (
-        [shlex.quote(f"cells={','.join(cells)}")] if set(cells) != {r.cell.name for r in offered} else [])
-    command = " ".join(["python -m crl.bench", f"suite={suite.name}", f"seeds={len({r.seed for r in runs})}",
-                        f"preset={preset}", *restrict, *setting.get("overrides", [])])
+        [f"cells={','.join(cells)}"] if set(cells) != {r.cell.name for r in offered} else [])
+    command = shlex.join(["python", "-m", "crl.bench", f"suite={suite.name}", f"seeds={len({r.seed for r in runs})}",
+                          f"preset={preset}", *restrict, *setting.get("overrides", [])])  # quoted where needed
     commits = sorted({r["commit"][:7] for r in rows if r.get("commit")})
     resumed = sorted({c[:7] for r in rows for c in r.get("resumed_at", ())} - set(commits))
     most = max(r.get("jobs", 1) for r in rows)
