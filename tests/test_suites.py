@@ -10,21 +10,9 @@ import signal
 
 import pytest
 
-from crl.bench.suites import (
-    IMAGE_ONLY,
-    PRESETS,
-    SUITES,
-    Run,
-    _add_wall_time,
-    _read_run,
-    aggregate,
-    claim_folder,
-    command,
-    next_to_start,
-    plan,
-    record_grid,
-    reported_runs,
-)
+from crl.bench.report import aggregate, read_run, record_grid, reported_runs
+from crl.bench.runner import _add_wall_time, claim_folder, command, next_to_start
+from crl.bench.suites import IMAGE_ONLY, PRESETS, SUITES, Run, plan
 from crl.config import ConfigError
 
 
@@ -156,7 +144,7 @@ def test_a_run_on_borrowed_weights_has_its_own_final_success_on_the_curve_and_it
     borrower.folder.mkdir(parents=True)
     (borrower.folder / "trained-in.json").write_text(json.dumps({"folder": str(trainer.folder)}))
     (borrower.folder / "eval.json").write_text(json.dumps({"sampled": {"success_rate": 0.1}}))
-    row = _read_run(borrower)
+    row = read_run(borrower)
     assert row["step"] == 30 and row["success"] == 0.1
     assert row["curves"] == {"success": [(30.0, 0.1)], "binary_accuracy": [(10.0, 0.7), (20.0, 0.8)]}
 
@@ -210,7 +198,8 @@ def test_a_part_run_after_the_whole_command_keeps_the_whole_command_in_the_table
 
 
 def test_each_claim_of_the_paper_is_checked_against_the_seed_spread():
-    from crl.bench.suites import Claim, check_claim
+    from crl.bench.report import check_claim
+    from crl.bench.suites import Claim
 
     def row(cell, mean, std, n=3, task="t"):
         return {"task": task, "cell": cell, "mean": mean, "std": std, "n": n}
@@ -248,7 +237,7 @@ def test_the_comparison_table_ends_with_the_papers_claims(tmp_path):
 
 
 def test_the_provenance_names_every_task_that_borrowed_one_tasks_weights_in_one_clause(tmp_path):
-    from crl.bench.suites import _provenance
+    from crl.bench.report import _provenance
 
     suite = SUITES["comparison"]
     runs = plan(suite, "state", 1, tmp_path, tasks=("drawer", "pick_place_table", "push_block_open_drawer"),
@@ -266,7 +255,7 @@ def test_the_provenance_names_every_task_that_borrowed_one_tasks_weights_in_one_
 def test_a_run_continued_across_commits_is_credited_to_every_commit_its_attempts_ran_at(tmp_path):
     """crl.train keeps the first attempt's run.json and writes run.resume-<time>.json per resume: the table names
     the commits the runs started at and, apart, those they were resumed at."""
-    from crl.bench.suites import _attempt_commits, _provenance
+    from crl.bench.report import _attempt_commits, _provenance
 
     trainer = tmp_path / "seed0"
     trainer.mkdir()
@@ -291,7 +280,7 @@ def test_a_run_continued_across_commits_is_credited_to_every_commit_its_attempts
 def test_the_provenance_names_the_cell_and_the_suite_a_run_borrowed_from_where_they_differ(tmp_path):
     """In the ablation at preset=cpu the (256, 2) MLP cell is the reference cell's config, and the reference cell
     is the comparison's stable CRL run: the clause says which cell, and which suite, trained the weights."""
-    from crl.bench.suites import _provenance
+    from crl.bench.report import _provenance
 
     suite = SUITES["ablation"]
     runs = plan(suite, "cpu", 1, tmp_path, cells=("stable_crl", "mlp(256,2)"))
@@ -320,7 +309,7 @@ def test_the_cli_takes_an_mlp_cell_and_names_only_the_unknown_cell(tmp_path, cap
 
 
 def test_the_tables_command_quotes_the_arguments_the_shell_needs_quoted_and_only_those(tmp_path):
-    from crl.bench.suites import _provenance
+    from crl.bench.report import _provenance
 
     suite = SUITES["ablation"]
     runs = plan(suite, "cpu", 1, tmp_path, cells=("stable_crl", "mlp(256,2)"))
@@ -332,7 +321,7 @@ def test_the_tables_command_quotes_the_arguments_the_shell_needs_quoted_and_only
 def test_the_progress_line_names_the_cell_whose_weights_a_cell_evaluates(tmp_path):
     """In the ablation at preset=cpu the (256, 2) MLP cell evaluates the reference cell's weights on the same task,
     so its line names that cell; a task evaluating another task's weights of the same cell names the task."""
-    from crl.bench.suites import trainer_label
+    from crl.bench.runner import trainer_label
 
     reference, mlp = plan(SUITES["ablation"], "cpu", 1, tmp_path, cells=("stable_crl", "mlp(256,2)"))
     assert trainer_label(mlp, reference, SUITES["ablation"]) == "drawer stable_crl"
@@ -433,7 +422,7 @@ def test_tasks_that_share_their_data_train_once_and_the_others_evaluate_those_we
 
 def test_the_ablations_reference_and_each_sweeps_default_are_the_comparisons_stable_crl_training(tmp_path):
     """What sharing trainings across suites saves at preset=cpu: one training per seed in each suite but the first."""
-    from crl.bench.suites import training_key
+    from crl.bench.runner import training_key
 
     def key(run):
         return training_key(run, "cpu", ["perf.threads=1"])
@@ -449,7 +438,8 @@ def test_the_ablations_reference_and_each_sweeps_default_are_the_comparisons_sta
 def test_only_finished_trainings_of_other_suites_are_offered_for_borrowing(tmp_path):
     """A run still training, a run that itself evaluated borrowed weights, and the suite's own runs are not
     trainings another run can borrow; a finished one is, under its key and with its cell's own name."""
-    from crl.bench.suites import TRAINED_IN, TRAINING, finished_trainings
+    from crl.bench.runner import finished_trainings
+    from crl.bench.suites import TRAINED_IN, TRAINING
 
     def run_folder(suite, cell, seed, key, finished=True, borrowed=False):
         folder = tmp_path / suite / "drawer" / cell / f"seed{seed}"
@@ -509,7 +499,7 @@ def test_a_suite_run_into_the_out_of_another_evaluates_the_weights_that_suite_tr
 def test_the_random_policy_is_evaluated_once_per_task_that_still_needs_it(tmp_path):
     """Runs that measured the random policy beside themselves (older suites) need no separate evaluation; a task with
     a run still to go gets one; a user who set eval.random_baseline gets what they asked for in every run."""
-    from crl.bench.suites import random_runs
+    from crl.bench.runner import random_runs
 
     runs = plan(SUITES["comparison"], "state", 1, tmp_path, tasks=("drawer", "pick_place_drawer"), cells=("gcbc",))
     done = runs[0].folder
@@ -522,18 +512,18 @@ def test_the_random_policy_is_evaluated_once_per_task_that_still_needs_it(tmp_pa
 
 def test_a_terminated_suite_stops_its_runs_keeps_their_time_and_says_how_to_continue(reach_dataset, tmp_path, capsys,
                                                                                  monkeypatch):
-    import crl.bench.suites as suites
+    import crl.bench.runner as runner
     from crl.bench import main
 
     run = tmp_path / "comparison" / "reach" / "gcbc" / "seed0"
-    wait = suites.time.sleep
+    wait = runner.time.sleep
 
     def interrupt_once_training(seconds):  # SIGTERM (a queue's time limit) once the run has started training
         if (run / "checkpoints" / "last.ckpt").is_file():
             os.kill(os.getpid(), signal.SIGTERM)
         wait(seconds)
 
-    monkeypatch.setattr(suites.time, "sleep", interrupt_once_training)
+    monkeypatch.setattr(runner.time, "sleep", interrupt_once_training)
     args = ["suite=comparison", "preset=smoke", "seeds=1", f"out={tmp_path}", "tasks=reach", "cells=gcbc",
             f"data.path={reach_dataset}", "trainer.max_steps=100000", "trainer.val_every=2", "logger=none",
             "eval.random_baseline=false"]
@@ -545,7 +535,7 @@ def test_a_terminated_suite_stops_its_runs_keeps_their_time_and_says_how_to_cont
 
 
 def test_the_eta_counts_each_kind_at_its_mean_and_says_when_it_is_only_a_lower_bound():
-    from crl.bench.suites import eta
+    from crl.bench.runner import eta
 
     minute = 60.0
     train, random, evaluate = ("train", "stable_crl"), ("random", None), ("evaluate", None)
@@ -565,7 +555,7 @@ def test_the_eta_counts_each_kind_at_its_mean_and_says_when_it_is_only_a_lower_b
 def test_the_eta_counts_a_training_at_its_cells_mean_once_one_of_that_cell_has_finished():
     """The ablation's (2048, 4) MLP trains several times longer than its other cells: seed 1's estimate takes each
     cell's own time from seed 0, and a cell not yet measured the mean of all trainings."""
-    from crl.bench.suites import eta
+    from crl.bench.runner import eta
 
     minute = 60.0
     durations = {("train", "stable_crl"): [20 * minute], ("train", "mlp(2048,4)"): [100 * minute]}
@@ -577,7 +567,7 @@ def test_the_eta_counts_a_running_job_at_what_is_left_of_it():
     """Two trainings side by side: when one finishes, the other, 95 of its expected 98 minutes in, is counted at the
     3 minutes left, not at 98 (which, halved for two jobs, read "ETA 49 min" a minute before the suite ended); one
     running past its mean counts nothing."""
-    from crl.bench.suites import eta
+    from crl.bench.runner import eta
 
     minute = 60.0
     durations = {("train", "no_layernorm"): [98 * minute]}
@@ -588,7 +578,7 @@ def test_the_eta_counts_a_running_job_at_what_is_left_of_it():
 
 
 def test_runs_side_by_side_share_the_cores_unless_the_user_chose_threads():
-    from crl.bench.suites import resources_per_job
+    from crl.bench.runner import resources_per_job
 
     assert resources_per_job(1, [], cores=2) == []
     assert resources_per_job(2, [], cores=2) == ["perf.threads=1", "eval.workers=1"]

@@ -119,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         suite, warmup, action_dim = own["suite"], own["bench.warmup"], own["bench.action_dim"]
         if suite not in TIMING_SUITES:
-            from crl.bench.suites import run_suite, split_names
+            from crl.bench.runner import run_suite
+            from crl.bench.suites import split_names
 
             tasks, cells = (split_names(own[k]) if own[k] else None for k in ("tasks", "cells"))
             try:

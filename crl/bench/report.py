@@ -1,0 +1,274 @@
+"""A suite's table: which runs it reports, each finished run's numbers, mean ± std over seeds, the paper's claims
+checked against them, and `results.csv`, `results.md` and the figures, rewritten from whatever has finished in
+the suite's folder (this command's runs or an earlier one's)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shlex
+from pathlib import Path
+
+from crl.bench.suites import PRESETS, TRAINED_IN, WALL_TIME, Claim, Run, Suite, plan, whose
+
+
+# ------------------------------------------------------------------------------------------ the grid reported
+def grid_of(runs: list[Run]) -> dict:
+    """The tasks, cells and number of seeds a command's runs span, as `suite.json` records them."""
+    return {"tasks": list(dict.fromkeys(r.task for r in runs)), "cells": list(dict.fromkeys(r.cell.name for r in runs)),
+            "seeds": max((r.seed + 1 for r in runs), default=0)}
+
+
+def record_grid(folder: Path, runs: list[Run]) -> None:
+    """Add this command's grid to the folder's `suite.json` (once), so that the table names every command that
+    ran into the folder, and a part run first (`cells=`) reports the whole grid an earlier command asked for."""
+    record = folder / "suite.json"
+    held = json.loads(record.read_text())
+    if (grid := grid_of(runs)) not in held.setdefault("grids", []):
+        held["grids"].append(grid)
+        record.write_text(json.dumps(held, indent=1))
+
+
+def _recorded_grids(suite: Suite, out: Path) -> list[dict]:
+    """The grids recorded in the folder's `suite.json`, earliest command first, less cells the suite no longer has
+    (a grid left with none is dropped)."""
+    record = out / suite.name / "suite.json"
+    names = {c.name for c in suite.cells}
+    grids = json.loads(record.read_text()).get("grids", []) if record.is_file() else []
+    return [g | {"cells": cells} for g in grids if (cells := [c for c in g["cells"] if c in names])]
+
+
+def reported_runs(suite: Suite, preset: str, seeds: int, out: Path, runs: list[Run]) -> list[Run]:
+    """The grid a suite folder's table reports: the smallest one holding the grids of every command run into the
+    folder (recorded in `suite.json`), this command's runs and every run that has finished there. So running part
+    of a suite into its folder (`cells=`, `tasks=`, fewer `seeds=`, e.g. to finish the runs a question needs first)
+    adds to the table the rest of it wrote rather than replacing it by the part's, under the whole command."""
+    finished = {p.parent for p in (out / suite.name).glob("*/*/seed*/eval.json")}
+    most = max((int(f.name[4:]) + 1 for f in finished if f.name[4:].isdigit()), default=0)
+    grids = [*_recorded_grids(suite, out), grid_of(runs),
+             grid_of([r for r in plan(suite, preset, max(seeds, most), out) if r.folder in finished])]
+    return plan(suite, preset, max(g["seeds"] for g in grids) or seeds, out,
+                tuple(dict.fromkeys(t for g in grids for t in g["tasks"])),
+                tuple(dict.fromkeys(c for g in grids for c in g["cells"])))
+
+
+# ------------------------------------------------------------------------------------------------ aggregation
+def read_run(run: Run) -> dict | None:
+    """One finished run's numbers: sampled-action success, its per-group rates, random's, the last held-out
+    binary accuracy, and learning curves from metrics.csv."""
+    path = run.folder / "eval.json"
+    if not path.is_file():
+        return None
+    report = json.loads(path.read_text())
+    headline = report.get("sampled", report)
+    trained_in = run.folder / TRAINED_IN
+    trainer = Path(json.loads(trained_in.read_text())["folder"]) if trained_in.is_file() else run.folder
+    borrowed = trainer != run.folder
+    step = report.get("step")
+    if borrowed and (trainer / "eval.json").is_file():
+        step = json.loads((trainer / "eval.json").read_text()).get("step")
+    row = {"task": run.task, "cell": run.cell.name, "seed": run.seed, "x": run.cell.x,
+           "success": headline["success_rate"], "step": step, "trained_in": trainer if borrowed else None,
+           "random": (report.get("random_policy") or _task_random(run)).get("success_rate"),
+           "groups": {g: v["success_rate"] for g, v in headline.get("by_group", {}).items()}}
+    # a run on borrowed weights evaluated its task once, on the final weights; its metrics.csv is the trainer's,
+    # whose success curve is another task's, but whose critic is its own
+    once = [(float(step), headline["success_rate"])] if borrowed and step is not None else []
+    curves: dict[str, list[tuple[float, float]]] = {"success": once, "binary_accuracy": []}
+    metrics = trainer / "metrics.csv"
+    keys = () if borrowed else (("eval/success_rate", "success"),)
+    if metrics.is_file():
+        with metrics.open() as f:
+            for r in csv.DictReader(f):
+                for key, name in (*keys, ("val/critic/binary_accuracy", "binary_accuracy")):
+                    if r.get(key):
+                        curves[name].append((float(r["step"]), float(r[key])))
+    row["curves"] = curves
+    wall = run.folder / WALL_TIME
+    timing = json.loads(wall.read_text()) if wall.is_file() else {}
+    row["wall_min"], row["jobs"] = timing["seconds"] / 60 if timing else None, timing.get("jobs", 1)
+    row["commit"], row["resumed_at"] = _attempt_commits(trainer)
+    row["binary_accuracy"] = curves["binary_accuracy"][-1][1] if curves["binary_accuracy"] else None
+    return row
+
+
+def _attempt_commits(trainer: Path) -> tuple[str | None, list[str]]:
+    """The commit a training started at and those its resumed attempts ran at (`crl.train.run_records`), so that a
+    run continued across commits is not credited to its first alone."""
+    from crl.train import run_records
+
+    def commit(path: Path) -> str | None:
+        return (json.loads(path.read_text()).get("git") or {}).get("commit")
+
+    first, resumes = run_records(trainer)
+    return (commit(first) if first else None), [c for path in resumes if (c := commit(path))]
+
+
+def _task_random(run: Run) -> dict:
+    """The random policy's report on the run's task, from the suite's one evaluation of it ({} if none)."""
+    path = run.folder.parents[1] / "random" / "eval.json"
+    return json.loads(path.read_text()).get("random_policy", {}) if path.is_file() else {}
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    mean = sum(values) / len(values)
+    std = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1)) if len(values) > 1 else 0.0
+    return mean, std
+
+
+def aggregate(suite: Suite, runs: list[Run], folder: Path) -> dict:
+    """results.csv (one row per finished run), results.md (mean ± std over seeds per task and cell, per goal
+    group, random beside it) and the figures, from the finished runs."""
+    rows = [r for r in (read_run(run) for run in runs) if r is not None]
+    folder.mkdir(parents=True, exist_ok=True)
+    groups = sorted({g for r in rows for g in r["groups"]})
+    with (folder / "results.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["task", "cell", "seed", "step", "success", *[f"success_{g}" for g in groups], "random",
+                         "binary_accuracy", "wall_min"])
+        for r in rows:
+            writer.writerow([r["task"], r["cell"], r["seed"], r["step"], r["success"],
+                             *[r["groups"].get(g, "") for g in groups], r["random"] if r["random"] is not None else "",
+                             r["binary_accuracy"] if r["binary_accuracy"] is not None else "",
+                             "" if r["wall_min"] is None else round(r["wall_min"], 2)])
+    table = summarise(rows, suite)
+    setting = json.loads((folder / "suite.json").read_text()) if (folder / "suite.json").is_file() else None
+    (folder / "results.md").write_text(results_markdown(suite, table, groups, setting, rows, runs))
+    if rows:
+        from crl.plots import suite_figures
+
+        suite_figures(suite, table, rows, folder)
+    return {"rows": rows, "table": table}
+
+
+def summarise(rows: list[dict], suite: Suite) -> list[dict]:
+    """Mean ± std over seeds for each (task, cell), in the suite's order."""
+    out = []
+    for task in dict.fromkeys(r["task"] for r in rows):
+        for cell in suite.cells:
+            mine = [r for r in rows if r["task"] == task and r["cell"] == cell.name]
+            if not mine:
+                continue
+            mean, std = _mean_std([r["success"] for r in mine])
+            randoms = [r["random"] for r in mine if r["random"] is not None]
+            accuracies = [r["binary_accuracy"] for r in mine if r["binary_accuracy"] is not None]
+            walls = [r["wall_min"] for r in mine if r.get("wall_min") is not None]
+            out.append({"task": task, "cell": cell.name, "x": cell.x, "n": len(mine), "mean": mean, "std": std,
+                        "groups": {g: _mean_std([r["groups"][g] for r in mine if g in r["groups"]])[0]
+                                   for g in {g for r in mine for g in r["groups"]}},
+                        "random": _mean_std(randoms)[0] if randoms else None,
+                        "binary_accuracy": _mean_std(accuracies)[0] if accuracies else None,
+                        "wall_min": _mean_std(walls)[0] if walls else None})
+    return out
+
+
+def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) -> str:
+    """The command of the whole plan (not only of what has finished), how much of it has finished, the commits its
+    runs ran at, and whether runs went side by side."""
+    preset = setting["preset"]
+    tasks = list(dict.fromkeys(r.task for r in runs))
+    cells = [c.name for c in suite.cells if c.name in {r.cell.name for r in runs}]
+    offered = plan(suite, preset, 1, Path("."))  # every task and cell the preset runs: no restriction to name
+    restrict = ([f"tasks={','.join(tasks)}"] if set(tasks) != {r.task for r in offered} else []) + (
+        [f"cells={','.join(cells)}"] if set(cells) != {r.cell.name for r in offered} else [])
+    command = shlex.join(["python", "-m", "crl.bench", f"suite={suite.name}", f"seeds={len({r.seed for r in runs})}",
+                          f"preset={preset}", *restrict, *setting.get("overrides", [])])  # quoted where needed
+    commits = sorted({r["commit"][:7] for r in rows if r.get("commit")})
+    resumed = sorted({c[:7] for r in rows for c in r.get("resumed_at", ())} - set(commits))
+    most = max(r.get("jobs", 1) for r in rows)
+    borrowed: dict[str, list[str]] = {}  # whose weights were borrowed: the runs that borrowed them
+    for row in rows:
+        if trainer := row.get("trained_in"):
+            whose, who = _borrowing(suite, row["task"], row["cell"], trainer)
+            if who not in borrowed.setdefault(whose, []):
+                borrowed[whose].append(who)
+    shared = (" Runs whose network an earlier one trains (tasks that learn from the same data, cells that compose "
+              "the same config) are not trained again: "
+              + "; ".join(f"{_and(who)} runs evaluate the final weights of {whose}" for whose, who in borrowed.items())
+              + " (the same config and dataset give the same weights); their wall time is the evaluation alone."
+              ) if borrowed else ""
+    return (f"`{command} out=<dir>` (preset `{preset}`: `{' '.join(PRESETS[preset])}`): {len(rows)} of its "
+            f"{len(runs)} runs finished" + (f", runs started at commit {', '.join(commits)}" if commits else "")
+            + (f" and resumed at {', '.join(resumed)}" if resumed else "")
+            + (f"; up to {most} runs side by side (`jobs={most}`), each on its share of the cores" if most > 1 else "")
+            + "." + shared)
+
+
+def _borrowing(suite: Suite, task: str, cell: str, trainer: Path) -> tuple[str, str]:
+    """A borrowed run's clause of the provenance: whose runs trained its weights, and the run's own name, the cell
+    named only where it differs from its trainer's and the suite only where it is another."""
+    source_task, source_cell, other = whose(suite, cell, trainer)
+    if source_cell is None:
+        return f"{source_task}'s", f"{task}'s"
+    return f"{source_task}'s {source_cell} runs" + (f" of the {other} suite" if other else ""), f"{task}'s {cell}"
+
+
+def _and(words: list[str]) -> str:
+    return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
+
+
+REFERENCE = "stable_crl"  # the cell every claim is about
+
+
+def check_claim(claim: Claim, table: list[dict]) -> str:
+    """What the measured table says of one claim: the reference's success against the other cell's (or the best
+    other's), and whether the gap is beyond the seed spread (the larger of the two standard deviations). With one
+    seed there is no spread, and the verdict says so rather than calling a difference real."""
+    mine = {t["cell"]: t for t in table if t["task"] == claim.task}
+    ref = mine.get(REFERENCE)
+    others = [t for name, t in mine.items() if name != REFERENCE and (claim.against in (None, name))]
+    if ref is None or not others:
+        return "not measured"
+    other = max(others, key=lambda t: t["mean"])
+    gap, spread = ref["mean"] - other["mean"], max(ref["std"], other["std"])
+    n = min(ref["n"], other["n"])
+    side = "ahead" if gap > 0 else "behind" if gap < 0 else "level"
+    if n < 2:
+        verdict = f"{side} on {n} seed (no spread measured)"
+    elif abs(gap) <= spread:
+        verdict = "within the seed spread: " + ("reproduced" if claim.expected == "not behind" else "not reproduced")
+    else:
+        kept = side == claim.expected or (claim.expected, side) == ("not behind", "ahead")
+        verdict = ("reproduced" if kept else "contradicted") + f" ({side} beyond the seed spread)"
+    return f"{REFERENCE} {_success_text(ref)} against {other['cell']} {_success_text(other)}: {verdict}"
+
+
+def _success_text(row: dict) -> str:
+    """A cell's success as mean ± std, or the bare value on one seed, where a std of 0.00 would read as no spread."""
+    return f"{row['mean']:.2f}" if row["n"] < 2 else f"{row['mean']:.2f} ± {row['std']:.2f}"
+
+
+def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], setting: dict | None = None,
+                     rows: list[dict] = (), runs: list[Run] = ()) -> str:
+    """The suite's tables; with its setting and plan, first the command that reproduces it and how much of it has
+    finished."""
+    lines = [f"# {suite.name}: {suite.description}", ""]
+    if setting and rows and runs:
+        lines += [_provenance(suite, setting, rows, runs), ""]
+    lines += ["Success at the final evaluation with sampled actions, mean ± std over seeds (n); random is a "
+              "uniform-random policy on the same goals; wall time is a run's mean, training and evaluation, "
+              "summed over its resumed attempts.", ""]
+    for task in dict.fromkeys(t["task"] for t in table):
+        groups = [g for g in all_groups if any(g in t["groups"] for t in table if t["task"] == task)]
+        lines += [f"## {task}", "",
+                  "| " + " | ".join(["cell", "success", *groups, "random", "held-out binary acc.", "wall min", "n"])
+                  + " |",
+                  "| " + " | ".join(["---"] * (6 + len(groups))) + " |"]
+        for t in (t for t in table if t["task"] == task):
+            cells = [t["cell"], _success_text(t),
+                     *[f"{t['groups'][g]:.2f}" if g in t["groups"] else "" for g in groups],
+                     "" if t["random"] is None else f"{t['random']:.2f}",
+                     "" if t["binary_accuracy"] is None else f"{t['binary_accuracy']:.3f}",
+                     "" if t.get("wall_min") is None else f"{t['wall_min']:.1f}", str(t["n"])]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    claims = [c for c in suite.claims if c.task in {t["task"] for t in table}]
+    if claims:
+        lines += ["## Against the paper", "",
+                  "The paper's statement beside this table's: a claim is reproduced when the gap has the paper's sign "
+                  "and exceeds the seed spread (the larger standard deviation of the two cells).", "",
+                  "| task | the paper | here |", "| --- | --- | --- |"]
+        lines += [f"| {c.task} | {c.statement} | {check_claim(c, table)} |" for c in claims]
+        lines.append("")
+    return "\n".join(lines)
