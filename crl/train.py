@@ -217,9 +217,10 @@ RUN_RECORD = "run.json"  # the first attempt's record, kept as written; each res
 RESUME_RECORD = "run.resume-{}.json"  # formatted with the resume's time, so that names sort in the order they ran
 
 
-def record_provenance(run_dir: Path, argv: list[str]) -> None:
+def record_provenance(run_dir: Path, argv: list[str], dataset=None) -> None:
     """run.json beside config.yaml: the command line, the git commit (and whether the tree was dirty), the
-    versions of the packages a result depends on, and when it started."""
+    versions of the packages a result depends on, the dataset trained on (its folder and content digest, so that
+    runs on two machines can be checked to have had the same data), and when it started."""
     import importlib.metadata
     import json
     import subprocess
@@ -242,6 +243,8 @@ def record_provenance(run_dir: Path, argv: list[str]) -> None:
     record = {"command": " ".join(["python -m crl.train", *argv]), "argv": argv,
               "git": {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None},
               "versions": versions, "started": _dt.datetime.now().isoformat(timespec="seconds")}
+    if dataset is not None:  # datasets written before digests were recorded have none: `verify_dataset` gives it
+        record["dataset"] = {"path": str(dataset.path), "content_sha256": dataset.meta.get("content_sha256")}
     first = run_dir / RUN_RECORD
     path = first if not first.exists() else run_dir / RESUME_RECORD.format(_now_stamp())
     path.write_text(json.dumps(record, indent=1))
@@ -289,7 +292,7 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     device = type(trainer.accelerator).__name__.removesuffix("Accelerator").lower()
     print(f"run folder: {run_dir}\ndevice: {device} x {trainer.num_devices}, precision {trainer.precision}", flush=True)
     if trainer.is_global_zero:
-        record_provenance(run_dir, argv)
+        record_provenance(run_dir, argv, datamodule.dataset)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = module_class(cfg.algo.method).for_data(cfg, datamodule)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)

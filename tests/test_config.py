@@ -95,7 +95,7 @@ def test_the_tools_command_line_is_typed_strict_and_ranged():
 
 @pytest.mark.parametrize("module", ["tasks.collect", "tasks.oracle", "tasks.report", "real_eval.synth",
                                     "real_eval.convert", "real_eval.offline", "real_eval.replay", "real_eval.run",
-                                    "crl.export"])
+                                    "crl.export", "crl.data.verify"])
 def test_every_tool_answers_help_and_gives_one_line_errors_with_exit_2(module, capsys):
     import importlib
 

@@ -62,6 +62,6 @@ def test_every_tool_has_a_console_script_whose_target_is_its_main():
         assert callable(getattr(importlib.import_module(module), function)), name
         targets.add(module)
     tools = {"crl.train", "crl.evaluate", "crl.export", "crl.bench", "tasks.collect", "tasks.oracle", "tasks.report",
-             "crl.data.importers.ogbench", "crl.data.importers.minari", "crl.data.importers.lerobot",
+             "crl.data.importers.ogbench", "crl.data.importers.minari", "crl.data.importers.lerobot", "crl.data.verify",
              "real_eval.synth", "real_eval.convert", "real_eval.offline", "real_eval.replay", "real_eval.run"}
     assert tools <= targets, sorted(tools - targets)

@@ -163,3 +163,93 @@ def test_schema_version_is_checked(tmp_path):
     (path / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(DatasetError, match="field 'schema_version' is 99"):
         open_dataset(path)
+
+
+# ------------------------------------------------------------------------------------------- content digests
+def test_each_field_records_the_sha256_of_its_array_bytes_and_one_digest_covers_them_all(tmp_path):
+    import hashlib
+
+    from crl.data.format import content_digest, verify_dataset
+
+    ds = open_dataset(write(tmp_path / "ds"))
+    episodes = [episode(n, seed=i) for i, n in enumerate((5, 3, 7))]
+    for name in ("image", "state", "action"):
+        expected = hashlib.sha256(np.concatenate([e[name] for e in episodes]).tobytes()).hexdigest()
+        assert ds.meta["fields"][name]["sha256"] == expected
+    bounds = hashlib.sha256(np.array([0, 5, 8, 15], np.int64).tobytes()).hexdigest()
+    assert ds.meta["fields"]["episode_bounds"]["sha256"] == bounds
+    digests = {name: ds.meta["fields"][name]["sha256"] for name in ("image", "state", "action", "episode_bounds")}
+    line = "".join(f"{name}:{digests[name]}\n" for name in ("image", "state", "action", "episode_bounds"))
+    assert ds.meta["content_sha256"] == content_digest(digests) == hashlib.sha256(line.encode()).hexdigest()
+    assert verify_dataset(ds.path) == ds.meta["content_sha256"]
+
+
+def test_the_same_numbers_give_the_same_digest_whatever_the_chunking_and_one_changed_value_another(tmp_path):
+    from crl.data.format import field_digests
+
+    first, second = open_dataset(write(tmp_path / "a")), open_dataset(write(tmp_path / "b"))
+    assert first.meta["content_sha256"] == second.meta["content_sha256"]
+    assert field_digests(first, chunk_bytes=1) == field_digests(first) == {
+        name: first.meta["fields"][name]["sha256"] for name in ("image", "state", "action", "episode_bounds")}
+    other = open_dataset(write(tmp_path / "c", lengths=(5, 3, 6)))
+    assert other.meta["content_sha256"] != first.meta["content_sha256"]
+
+
+def test_a_field_changed_after_it_was_written_is_named_by_verification(tmp_path):
+    from crl.data.format import verify_dataset
+
+    path = write(tmp_path / "ds")
+    state = np.load(path / "state.npy", mmap_mode="r+")
+    state[3, 1] += 1.0
+    state.flush()
+    del state
+    with pytest.raises(DatasetError, match=r"state\.npy: field 'state' has SHA-256 .* meta\.json records .*changed"):
+        verify_dataset(path)
+
+
+def test_a_malformed_recorded_digest_is_named(tmp_path):
+    path = write(tmp_path / "ds")
+    meta = json.loads((path / "meta.json").read_text())
+    meta["fields"]["action"]["sha256"] = "abc"
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"field 'fields\.action\.sha256' is 'abc', expected 64 hex digits"):
+        open_dataset(path)
+
+
+def test_the_verify_tool_records_the_digests_of_an_older_dataset_once_and_never_rewrites_them(tmp_path, capsys):
+    from crl.data.verify import main
+
+    path = write(tmp_path / "ds")
+    meta = json.loads((path / "meta.json").read_text())
+    digest = meta.pop("content_sha256")
+    older = meta | {"fields": {k: {f: v for f, v in field.items() if f != "sha256"}
+                               for k, field in meta["fields"].items()}}
+    (path / "meta.json").write_text(json.dumps(older))
+
+    assert main([f"data={path}"]) == 0
+    assert f"content_sha256 {digest} (meta.json records no digests" in capsys.readouterr().out
+    assert json.loads((path / "meta.json").read_text()) == older  # looking writes nothing
+
+    assert main([f"data={path}", "record=true"]) == 0
+    assert "digests now recorded in meta.json" in capsys.readouterr().out
+    assert json.loads((path / "meta.json").read_text()) == meta | {"content_sha256": digest}
+    written = (path / "meta.json").read_bytes()
+    assert main([f"data={path}", "record=true"]) == 0
+    assert "matches the digests meta.json records" in capsys.readouterr().out
+    assert (path / "meta.json").read_bytes() == written
+    assert not [p.name for p in path.iterdir() if p.name.startswith(".")]
+
+
+def test_the_verify_tool_refuses_a_changed_dataset_in_one_line_and_leaves_it_as_it_was(tmp_path, capsys):
+    from crl.data.verify import main
+
+    path = write(tmp_path / "ds")
+    image = np.load(path / "image.npy", mmap_mode="r+")
+    image[0, 0, 0, 0] ^= 1
+    image.flush()
+    del image
+    before = (path / "meta.json").read_bytes()
+    assert main([f"data={path}", "record=true"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "image.npy: field 'image' has SHA-256" in err
+    assert (path / "meta.json").read_bytes() == before

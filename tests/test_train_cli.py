@@ -79,9 +79,12 @@ def test_a_folder_holding_a_run_is_refused_and_one_without_a_checkpoint_is_reuse
     assert (other / "notes.txt").read_text() == "keep me" and (other / "eval.json").is_file()
 
 
-def test_a_run_records_its_command_commit_and_versions(smoke_args, tmp_path):
+def test_a_run_records_its_command_commit_versions_and_the_digest_of_its_data(smoke_args, tmp_path, reach_dataset):
+    from crl.data.format import verify_dataset
+
     assert main([*smoke_args, "trainer.max_steps=2"]) == 0
     record = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert record["dataset"] == {"path": str(reach_dataset), "content_sha256": verify_dataset(reach_dataset)}
     assert record["argv"] == [*smoke_args, "trainer.max_steps=2"]
     assert record["command"].startswith("python -m crl.train experiment=smoke")
     assert set(record["versions"]) >= {"torch", "lightning", "mujoco", "numpy"}

@@ -8,6 +8,10 @@ A dataset is a folder:
     action.npy           (N, A) float32       action taken at each frame
     episode_bounds.npy   (E + 1,) int64       episode e is the frame range [bounds[e], bounds[e + 1])
 
+meta.json also records each field's SHA-256 (of its array bytes, in C order, not of the .npy header) and
+`content_sha256`, one digest of them all: two datasets with the same digest hold the same numbers, so runs on two
+machines can be checked to have trained on the same data (`verify_dataset` recomputes them).
+
 The action of an episode's last frame has no recorded outcome and is never sampled as a transition. Arrays are
 .npy files opened memory-mapped, so a dataset larger than RAM trains. `DatasetWriter` streams episodes into a
 temporary folder and renames it into place only when complete, so a half-written dataset never exists under the
@@ -17,8 +21,10 @@ final name and an existing dataset is never overwritten unless asked.
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
+import re
 import shutil
 import uuid
 from dataclasses import dataclass
@@ -120,6 +126,42 @@ def open_dataset(path: str | os.PathLike) -> EpisodeDataset:
     return EpisodeDataset(path=path, meta=meta, **arrays)
 
 
+ALL_FIELDS = (*FRAME_FIELDS, "episode_bounds")
+
+
+def content_digest(field_digests: dict[str, str]) -> str:
+    """One SHA-256 for a whole dataset, from its fields' digests: what `content_sha256` in meta.json records."""
+    return hashlib.sha256("".join(f"{name}:{field_digests[name]}\n" for name in ALL_FIELDS).encode()).hexdigest()
+
+
+def field_digests(dataset: EpisodeDataset, chunk_bytes: int = 1 << 26) -> dict[str, str]:
+    """Each field's SHA-256, recomputed from its array (read in chunks of about `chunk_bytes`, so a dataset larger
+    than RAM is hashed without loading it)."""
+    digests = {}
+    for name in ALL_FIELDS:
+        array = getattr(dataset, name)
+        digest = hashlib.sha256()
+        rows = max(1, chunk_bytes // max(1, array[:1].nbytes))
+        for start in range(0, len(array), rows):
+            digest.update(np.ascontiguousarray(array[start:start + rows]).tobytes())
+        digests[name] = digest.hexdigest()
+    return digests
+
+
+def verify_dataset(path: str | os.PathLike) -> str:
+    """Open a dataset, recompute its fields' digests and compare them with those meta.json records; returns its
+    content digest. A field whose numbers changed since it was written raises a DatasetError naming its file. A
+    dataset written before digests were recorded has nothing to compare, and its digest is only computed."""
+    dataset = open_dataset(path)
+    digests = field_digests(dataset)
+    for name, digest in digests.items():
+        recorded = dataset.meta.get("fields", {}).get(name, {}).get("sha256")
+        if recorded is not None and recorded != digest:
+            raise DatasetError(f"{dataset.path / (name + '.npy')}: field '{name}' has SHA-256 {digest[:12]}..., "
+                               f"meta.json records {recorded[:12]}...: its numbers changed after it was written")
+    return content_digest(digests)
+
+
 def _is_int(x: Any) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
@@ -140,6 +182,10 @@ def _check_meta_fields(meta_path: Path, meta: dict) -> None:
         if isinstance(fields, dict) else [None]
     if not all(isinstance(shape, list) and all(_is_int(d) for d in shape) for shape in shapes):
         raise DatasetError(f"{meta_path}: field 'fields' is {fields!r}, expected {{name: {{\"shape\": [ints]}}}}")
+    for name, field in fields.items():
+        digest = field.get("sha256")
+        if digest is not None and not (isinstance(digest, str) and re.fullmatch(r"[0-9a-f]{64}", digest)):
+            raise DatasetError(f"{meta_path}: field 'fields.{name}.sha256' is {digest!r}, expected 64 hex digits")
     space = meta.get("action_space")
     if not (isinstance(space, dict) and _is_number_list(space.get("low")) and _is_number_list(space.get("high"))):
         raise DatasetError(f"{meta_path}: field 'action_space' is {space!r}, expected {{\"low\": [numbers], "
@@ -186,12 +232,15 @@ class _NpyStream:
         self.file, self.dtype, self.row_shape, self.rows = file, np.dtype(dtype), tuple(row_shape), 0
         self.handle = open(file, "wb")
         self.handle.write(b"\0" * _HEADER_BYTES)
+        self.digest = hashlib.sha256()
 
     def append(self, rows: np.ndarray) -> None:
         rows = np.ascontiguousarray(rows, dtype=self.dtype)
         if rows.shape[1:] != self.row_shape:
             raise DatasetError(f"{self.file.name}: rows of shape {rows.shape[1:]}, expected {self.row_shape}")
-        self.handle.write(rows.tobytes())
+        data = rows.tobytes()
+        self.handle.write(data)
+        self.digest.update(data)
         self.rows += rows.shape[0]
 
     def close(self) -> None:
@@ -263,14 +312,18 @@ class DatasetWriter:
             raise DatasetError(f"{self.path}: no episodes were written")
         for stream in self.streams.values():
             stream.close()
-        np.save(self.tmp / "episode_bounds.npy", np.asarray(self.bounds, dtype=np.int64))
+        bounds = np.asarray(self.bounds, dtype=np.int64)
+        np.save(self.tmp / "episode_bounds.npy", bounds)
         self.meta["num_frames"] = self.bounds[-1]
         self.meta["num_episodes"] = len(self.bounds) - 1
         self.meta["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
         self.meta["fields"] = {
-            name: {"dtype": str(np.dtype(DTYPES[name])), "shape": [s.rows, *s.row_shape]}
+            name: {"dtype": str(np.dtype(DTYPES[name])), "shape": [s.rows, *s.row_shape],
+                   "sha256": s.digest.hexdigest()}
             for name, s in self.streams.items()
-        } | {"episode_bounds": {"dtype": "int64", "shape": [len(self.bounds)]}}
+        } | {"episode_bounds": {"dtype": "int64", "shape": [len(self.bounds)],
+                                "sha256": hashlib.sha256(bounds.tobytes()).hexdigest()}}
+        self.meta["content_sha256"] = content_digest({k: v["sha256"] for k, v in self.meta["fields"].items()})
         (self.tmp / META_FILE).write_text(json.dumps(self.meta, indent=2))
         open_dataset(self.tmp)  # never publish something the reader would refuse
         if self.path.exists() and not self.overwrite:  # another process published it while this one wrote
