@@ -227,7 +227,7 @@ def test_the_verify_tool_records_the_digests_of_an_older_dataset_once_and_never_
     (path / "meta.json").write_text(json.dumps(older))
 
     assert main([f"data={path}"]) == 0
-    assert f"content_sha256 {digest} (meta.json records no digests" in capsys.readouterr().out
+    assert f"content_sha256 {digest}: meta.json records no digests; record=true" in capsys.readouterr().out
     assert json.loads((path / "meta.json").read_text()) == older  # looking writes nothing
 
     assert main([f"data={path}", "record=true"]) == 0

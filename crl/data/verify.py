@@ -51,9 +51,9 @@ def main(argv: list[str] | None = None) -> int:
         wrote = args["record"] and record_digests(args["data"])
         state = ("matches the digests meta.json records" if recorded else
                  "digests now recorded in meta.json" if wrote else
-                 "meta.json records no digests (record=true writes them)")
+                 "meta.json records no digests; record=true writes them")
         print(f"{dataset.path}: {dataset.num_frames} frames, {dataset.num_episodes} episodes; "
-              f"content_sha256 {digest} ({state})")
+              f"content_sha256 {digest}: {state}")
         return 0
 
     return cli.main(argv, run, errors=(DatasetError,))
