@@ -110,10 +110,10 @@ def convert(src: str | Path, out: str | Path, fmt: str = "raw", image_size: int 
     if previous is not None:
         return previous
     report = {"converted": 0, "frames": 0, "skipped": []}
-    writer = DatasetWriter(out, task="bridge", image_size=image_size, state_dim=7, action_low=ACTION_LOW,
-                           action_high=ACTION_HIGH, collection=settings, overwrite=overwrite)
     columns = (TextColumn("converting"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    try:
+    # the writer publishes the dataset only if the block ends without an exception (Ctrl-C included)
+    with DatasetWriter(out, task="bridge", image_size=image_size, state_dim=7, action_low=ACTION_LOW,
+                       action_high=ACTION_HIGH, collection=settings, overwrite=overwrite) as writer:
         with Progress(*columns, disable=not progress, transient=True) as bar:
             job = bar.add_task("convert", total=len(find_raw(src)) if fmt == "raw" else None)
             for name, traj in _trajectories(src, fmt, image_size, latency_shift):
@@ -128,10 +128,6 @@ def convert(src: str | Path, out: str | Path, fmt: str = "raw", image_size: int 
             raise DatasetError(f"src: none of the trajectories under {src} could be read: "
                                + "; ".join(s["reason"] for s in report["skipped"][:3]))
         writer.meta["collection"]["conversion"] = report
-        writer.close()
-    except BaseException:
-        writer.abort()
-        raise
     return report
 
 

@@ -120,7 +120,7 @@ def import_ogbench(src: str | Path, out: str | Path, task: str = "ogbench", chun
               "action_min": None, "action_max": None}
     writer = DatasetWriter(out, task=task, image_size=obs.shape[1:3] if visual else 0, state_dim=state_dim,
                            action_low=-np.ones(actions.shape[1]), action_high=np.ones(actions.shape[1]),
-                           collection=settings, overwrite=overwrite)
+                           collection=settings, overwrite=overwrite)  # published only if the block below ends well
     pending: dict[str, list[np.ndarray]] = {"image": [], "state": [], "action": []}
 
     def flush_episode(start_frame: int) -> None:
@@ -140,7 +140,7 @@ def import_ogbench(src: str | Path, out: str | Path, task: str = "ogbench", chun
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     columns = (TextColumn("importing"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    try:
+    with writer:
         with archive, Progress(*columns, disable=not progress, transient=True) as bar:
             job = bar.add_task("import", total=obs.shape[0])
             start = 0
@@ -171,10 +171,6 @@ def import_ogbench(src: str | Path, out: str | Path, task: str = "ogbench", chun
         if report["episodes"] == 0:
             raise DatasetError(f"src: {src}: no trajectory of at least 2 frames")
         writer.meta["collection"]["import"] = report
-        writer.close()
-    except BaseException:
-        writer.abort()
-        raise
     return report
 
 
