@@ -197,8 +197,8 @@ def test_a_part_run_after_the_whole_command_keeps_the_whole_command_in_the_table
         folder / "results.md").read_text()
 
 
-def test_each_claim_of_the_paper_is_checked_against_the_seed_spread():
-    from crl.bench.report import check_claim
+def test_each_claim_of_the_paper_is_checked_against_the_seed_spread_with_welchs_p_beside_it():
+    from crl.bench.report import check_claim, welch_p
     from crl.bench.suites import Claim
 
     def row(cell, mean, std, n=3, task="t"):
@@ -206,20 +206,28 @@ def test_each_claim_of_the_paper_is_checked_against_the_seed_spread():
 
     ahead = Claim("t", "leads", "ahead")
     table = [row("stable_crl", 0.6, 0.1), row("gcbc", 0.3, 0.1), row("gciql", 0.45, 0.05)]
-    # against the best other cell (gciql 0.45): a gap of 0.15 beyond the larger std 0.1
+    # against the best other cell (gciql 0.45): a gap of 0.15 beyond the larger std 0.1; Welch's t = 0.15 /
+    # sqrt(0.1²/3 + 0.05²/3) = 2.32 on (v1 + v2)² / (v1²/2 + v2²/2) = 2.94 degrees of freedom: p = 0.104
+    assert welch_p(table[0], table[2]) == pytest.approx(0.1045, abs=1e-4)
     assert check_claim(ahead, table) == ("stable_crl 0.60 ± 0.10 against gciql 0.45 ± 0.05: reproduced (ahead "
-                                         "beyond the seed spread)")
+                                         "beyond the seed spread); Welch's t-test over seeds p = 0.10")
     assert check_claim(Claim("t", "trails GCBC", "behind", "gcbc"), table).endswith(
-        "contradicted (ahead beyond the seed spread)")
+        "contradicted (ahead beyond the seed spread); Welch's t-test over seeds p = 0.02")  # t = 3.67, 4 dof
     close = [row("stable_crl", 0.5, 0.2), row("gcbc", 0.4, 0.05)]
-    assert check_claim(ahead, close).endswith("within the seed spread: not reproduced")
+    assert check_claim(ahead, close).endswith("within the seed spread: not reproduced; Welch's t-test over seeds "
+                                              "p = 0.48")
     matches = Claim("t", "matches or surpasses", "not behind")
-    assert check_claim(matches, close).endswith("within the seed spread: reproduced")
-    assert check_claim(matches, table).endswith("reproduced (ahead beyond the seed spread)")
+    assert check_claim(matches, close).endswith("within the seed spread: reproduced; Welch's t-test over seeds "
+                                                "p = 0.48")
+    assert check_claim(matches, table).endswith("reproduced (ahead beyond the seed spread); Welch's t-test over seeds "
+                                                "p = 0.10")
     assert check_claim(matches, [row("stable_crl", 0.1, 0.05), row("gcbc", 0.5, 0.1)]).endswith(
-        "contradicted (behind beyond the seed spread)")
+        "contradicted (behind beyond the seed spread); Welch's t-test over seeds p = 0.01")
     one_seed = [row("stable_crl", 0.5, 0.0, n=1), row("gcbc", 0.4, 0.0, n=1)]
     assert check_claim(ahead, one_seed).endswith("ahead on 1 seed (no spread measured)")
+    two_against_one = [row("stable_crl", 0.5, 0.1, n=2), row("gcbc", 0.4, 0.0, n=1)]
+    assert check_claim(ahead, two_against_one).endswith("ahead on 1 seed (no spread measured)")  # no p: one seed
+    assert welch_p(row("a", 0.5, 0.0), row("b", 0.4, 0.0)) is None  # no spread on either side: no test
     assert check_claim(Claim("other", "x", "ahead"), table) == "not measured"
 
 

@@ -213,8 +213,9 @@ REFERENCE = "stable_crl"  # the cell every claim is about
 
 def check_claim(claim: Claim, table: list[dict]) -> str:
     """What the measured table says of one claim: the reference's success against the other cell's (or the best
-    other's), and whether the gap is beyond the seed spread (the larger of the two standard deviations). With one
-    seed there is no spread, and the verdict says so rather than calling a difference real."""
+    other's), and whether the gap is beyond the seed spread (the larger of the two standard deviations), with
+    Welch's p beside it (`welch_p`). With one seed there is no spread, and the verdict says so rather than calling
+    a difference real."""
     mine = {t["cell"]: t for t in table if t["task"] == claim.task}
     ref = mine.get(REFERENCE)
     others = [t for name, t in mine.items() if name != REFERENCE and (claim.against in (None, name))]
@@ -231,7 +232,21 @@ def check_claim(claim: Claim, table: list[dict]) -> str:
     else:
         kept = side == claim.expected or (claim.expected, side) == ("not behind", "ahead")
         verdict = ("reproduced" if kept else "contradicted") + f" ({side} beyond the seed spread)"
-    return f"{REFERENCE} {_success_text(ref)} against {other['cell']} {_success_text(other)}: {verdict}"
+    p = welch_p(ref, other)
+    return (f"{REFERENCE} {_success_text(ref)} against {other['cell']} {_success_text(other)}: {verdict}"
+            + (f"; Welch's t-test over seeds p = {p:.2f}" if p is not None else ""))
+
+
+def welch_p(a: dict, b: dict) -> float | None:
+    """The two-sided p-value of Welch's t-test (unequal variances) on two cells' seeds, from their means, sample
+    standard deviations and seed counts; None with fewer than two seeds in either, or no spread in both. At three
+    seeds a cell it calls different at p < 0.05 is different indeed, but one it does not can still be."""
+    if min(a["n"], b["n"]) < 2 or a["std"] == b["std"] == 0:
+        return None
+    from scipy.stats import ttest_ind_from_stats
+
+    return float(ttest_ind_from_stats(a["mean"], a["std"], a["n"], b["mean"], b["std"], b["n"],
+                                      equal_var=False).pvalue)
 
 
 def _success_text(row: dict) -> str:
@@ -267,7 +282,8 @@ def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], set
     if claims:
         lines += ["## Against the paper", "",
                   "The paper's statement beside this table's: a claim is reproduced when the gap has the paper's sign "
-                  "and exceeds the seed spread (the larger standard deviation of the two cells).", "",
+                  "and exceeds the seed spread (the larger standard deviation of the two cells); with two seeds or "
+                  "more in both cells, Welch's t-test over seeds gives the gap's p-value beside it.", "",
                   "| task | the paper | here |", "| --- | --- | --- |"]
         lines += [f"| {c.task} | {c.statement} | {check_claim(c, table)} |" for c in claims]
         lines.append("")
