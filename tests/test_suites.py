@@ -197,6 +197,33 @@ def test_a_part_run_after_the_whole_command_keeps_the_whole_command_in_the_table
         folder / "results.md").read_text()
 
 
+def test_report_true_rewrites_a_suites_table_from_its_finished_runs_and_starts_nothing(tmp_path, capsys,
+                                                                                       monkeypatch):
+    import subprocess
+
+    from crl.bench import main
+
+    monkeypatch.setattr(subprocess, "Popen", lambda *a, **k: pytest.fail("report=true started a run"))
+    suite, folder = SUITES["comparison"], tmp_path / "comparison"
+    runs = plan(suite, "state", 2, tmp_path, tasks=("drawer",), cells=("stable_crl", "gcbc"))
+    claim_folder(folder, {"suite": "comparison", "preset": "state", "overrides": []}, overwrite=False)
+    record_grid(folder, runs)
+    by = {(r.cell.name, r.seed): r for r in runs}
+    for (cell, seed), success in {("stable_crl", 0): 0.6, ("stable_crl", 1): 0.4, ("gcbc", 0): 0.2}.items():
+        _finished(by[cell, seed], success, success, success, 0.34, [])
+    assert main(["suite=comparison", f"out={tmp_path}", "report=true"]) == 0  # preset and grid: suite.json's
+    assert capsys.readouterr().out.startswith(f"3 finished runs; results: {folder}/results.md")
+    md = (folder / "results.md").read_text()
+    assert ("`python -m crl.bench suite=comparison seeds=2 preset=state tasks=drawer cells=stable_crl,gcbc "
+            "out=<dir>` (preset `state`: `experiment=state`): 3 of its 4 runs finished") in md
+    assert "| stable_crl | 0.50 ± 0.14 |" in md and "| gcbc | 0.20 |" in md
+    assert not (by["gcbc", 1].folder).exists()
+
+    assert main(["suite=ablation", f"out={tmp_path}", "report=true"]) == 2
+    assert f"out: {tmp_path / 'ablation'} holds no suite.json" in capsys.readouterr().err
+    assert not (tmp_path / "ablation").exists()
+
+
 def test_each_claim_of_the_paper_is_checked_against_the_seed_spread_with_welchs_p_beside_it():
     from crl.bench.report import check_claim, welch_p
     from crl.bench.suites import Claim

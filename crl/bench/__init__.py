@@ -11,7 +11,9 @@
         `tasks=drawer,reach` and `cells=stable_crl,gcbc` restrict a suite to some of its tasks and cells (quote
         a cell named with parentheses for the shell: 'cells=stable_crl,mlp(256,2)'); an out=
         holding the suite's results of another preset or other overrides is refused unless overwrite=true;
-        `jobs=2` runs two at a time, sharing the cores (perf.threads, eval.workers) unless those are given
+        `jobs=2` runs two at a time, sharing the cores (perf.threads, eval.workers) unless those are given;
+        `report=true` only rewrites the table and figures from the runs finished in out= (suite= and out= alone
+        are read; preset and grid come from the folder), starting nothing
 
 `overrides` are `crl.train`'s (`experiment=`, `perf=fast`, `algo.mlp_width=1024`, ...). Keys of the benchmark itself:
 `bench.steps` (timed steps, default 20), `bench.warmup` (default 5), `bench.action_dim` (default 5),
@@ -37,7 +39,7 @@ def _bench_args() -> dict:
     return {"suite": Arg(str, "step", choices=(*TIMING_SUITES, *SUITES)), "latency": Arg(Path, None),
             "seeds": Arg(int, 3, min=1), "preset": Arg(str, "cpu", choices=tuple(PRESETS)),
             "out": Arg(Path, Path("bench-out")), "tasks": Arg(str, None), "cells": Arg(str, None),
-            "overwrite": Arg(bool, False), "jobs": Arg(int, 1, min=1),
+            "overwrite": Arg(bool, False), "jobs": Arg(int, 1, min=1), "report": Arg(bool, False),
             "bench.steps": Arg(int, None, min=1), "bench.warmup": Arg(int, 5, min=0),
             "bench.action_dim": Arg(int, 5, min=1), "bench.repeats": Arg(int, 500, min=1),
             "bench.out": Arg(Path, None), "bench.grid": Arg(str, "full")}
@@ -118,6 +120,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"{result['threads']} torch threads)")
             return 0
         suite, warmup, action_dim = own["suite"], own["bench.warmup"], own["bench.action_dim"]
+        if suite not in TIMING_SUITES and own["report"]:
+            from crl.bench.report import report_suite
+
+            report = report_suite(suite, own["out"])
+            print(f"{len(report['rows'])} finished runs; results: {own['out'] / suite}/results.md, results.csv, "
+                  f"{suite}.png, {suite}-curves.png")
+            return 0
         if suite not in TIMING_SUITES:
             from crl.bench.runner import run_suite
             from crl.bench.suites import split_names

@@ -10,7 +10,8 @@ import math
 import shlex
 from pathlib import Path
 
-from crl.bench.suites import PRESETS, TRAINED_IN, WALL_TIME, Claim, Run, Suite, plan, whose
+from crl.bench.suites import PRESETS, SUITES, TRAINED_IN, WALL_TIME, Claim, Run, Suite, plan, whose
+from crl.config import ConfigError
 
 
 # ------------------------------------------------------------------------------------------ the grid reported
@@ -161,6 +162,21 @@ def summarise(rows: list[dict], suite: Suite) -> list[dict]:
                         "binary_accuracy": _mean_std(accuracies)[0] if accuracies else None,
                         "wall_min": _mean_std(walls)[0] if walls else None})
     return out
+
+
+def report_suite(name: str, out: Path) -> dict:
+    """Rewrite a suite folder's table and figures from the runs finished there, starting nothing: to read a
+    suite a command is still running (its table is otherwise rewritten only as each run ends) or one stopped
+    part-way, or to redraw it after this code changed. The preset and grid come from the folder's `suite.json`."""
+    if name not in SUITES:
+        raise ConfigError(f"suite: expected one of {', '.join(SUITES)}, got {name!r}")
+    suite, folder = SUITES[name], out / name
+    record = folder / "suite.json"
+    if not record.is_file():
+        raise ConfigError(f"out: {folder} holds no suite.json, so no {name} suite has run into {out}; nothing to "
+                          "report")
+    setting = json.loads(record.read_text())
+    return aggregate(suite, reported_runs(suite, setting["preset"], 1, out, []), folder)
 
 
 def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) -> str:
