@@ -203,11 +203,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
     randoms = random_runs(runs, extra)
     shared = [*resources_per_job(jobs, extra), *(["eval.random_baseline=false"] if randoms else [])]
     source, keys = shared_trainings(runs, preset, [*extra, *shared], finished_trainings(out, suite))
-    for run, key in keys.items():  # so that another suite run into the same out= can find this training; the key
-        record = run.folder / TRAINING  # it started under (a later command's jobs= can change the threads in it)
-        if not record.is_file():
-            run.folder.mkdir(parents=True, exist_ok=True)
-            record.write_text(key)
+    _record_training_keys(keys)
     todo = [r for r in [*randoms, *runs] if not (r.folder / "eval.json").is_file()]
     finished = sum((r.folder / "eval.json").is_file() for r in runs)
     outside = sum(suite_of(trainer.folder) != suite.name for trainer in source.values())
@@ -267,15 +263,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
             took = time.time() - start
             durations.setdefault(_job(run, kind), []).append(took)
             _add_wall_time(run.folder, took, jobs)
-            if kind[run] == "random":
-                report = run.folder / "eval.json"
-                success = json.loads(report.read_text())["success_rate"] if report.is_file() else None
-                label, how = f"{run.task} random policy", "evaluated"
-            else:
-                finished = read_run(run)
-                success = finished["success"] if finished else None
-                label = run.label
-                how = f"evaluated ({trainer_label(run, source[run], suite)}'s weights)" if run in source else "trained"
+            label, success, how = _outcome(run, kind[run], source.get(run), suite)
             if success is None:
                 failed.add(run)
             status = (f"success {success:.2f}" if success is not None
@@ -295,6 +283,28 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return table if table is not None else aggregate(suite, reported, out / suite.name)
+
+
+def _record_training_keys(keys: dict[Run, str]) -> None:
+    """Write each training's key into its folder (`training.json`), once: so that another suite run into the same
+    out= can find it, under the key it started with (a later command's jobs= can change the threads in it)."""
+    for run, key in keys.items():
+        record = run.folder / TRAINING
+        if not record.is_file():
+            run.folder.mkdir(parents=True, exist_ok=True)
+            record.write_text(key)
+
+
+def _outcome(run: Run, kind: str, trainer: Run | None, suite: Suite) -> tuple[str, float | None, str]:
+    """What a finished job's progress line says of it: its label, its success (None: it failed) and how it got
+    there (trained, or evaluated: the random policy, or whose weights)."""
+    if kind == "random":
+        report = run.folder / "eval.json"
+        success = json.loads(report.read_text())["success_rate"] if report.is_file() else None
+        return f"{run.task} random policy", success, "evaluated"
+    finished = read_run(run)
+    how = f"evaluated ({trainer_label(run, trainer, suite)}'s weights)" if trainer else "trained"
+    return run.label, finished["success"] if finished else None, how
 
 
 def next_to_start(waiting: list[Run], can_start, kind: dict[Run, str]) -> Run | None:
