@@ -222,6 +222,8 @@ def test_report_true_rewrites_a_suites_table_from_its_finished_runs_and_starts_n
     assert main(["suite=ablation", f"out={tmp_path}", "report=true"]) == 2
     assert f"out: {tmp_path / 'ablation'} holds no suite.json" in capsys.readouterr().err
     assert not (tmp_path / "ablation").exists()
+    assert main(["suite=speed", f"out={tmp_path}", "report=true"]) == 2  # a timing benchmark has no table
+    assert "report: report=true redraws an experiment suite's table; suite=speed" in capsys.readouterr().err
 
 
 def test_each_claim_of_the_paper_is_checked_against_the_seed_spread_with_welchs_p_beside_it():

@@ -120,6 +120,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{result['threads']} torch threads)")
             return 0
         suite, warmup, action_dim = own["suite"], own["bench.warmup"], own["bench.action_dim"]
+        if own["report"] and suite in TIMING_SUITES:
+            raise UsageError(f"report: report=true redraws an experiment suite's table; suite={suite} is a timing "
+                             "benchmark (give suite=comparison, ablation, ...)")
         if suite not in TIMING_SUITES and own["report"]:
             from crl.bench.report import report_suite
 
