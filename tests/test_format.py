@@ -207,6 +207,18 @@ def test_a_field_changed_after_it_was_written_is_named_by_verification(tmp_path)
         verify_dataset(path)
 
 
+def test_a_recorded_content_digest_its_fields_do_not_give_is_named(tmp_path):
+    from crl.data.format import verify_dataset
+
+    path = write(tmp_path / "ds")
+    meta = json.loads((path / "meta.json").read_text())
+    meta["content_sha256"] = "0" * 64
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"meta\.json: field 'content_sha256' is 000000000000\.\.\., but the "
+                                           r"fields' digests give"):
+        verify_dataset(path)
+
+
 def test_a_malformed_recorded_digest_is_named(tmp_path):
     path = write(tmp_path / "ds")
     meta = json.loads((path / "meta.json").read_text())

@@ -149,17 +149,26 @@ def field_digests(dataset: EpisodeDataset, chunk_bytes: int = 1 << 26) -> dict[s
 
 
 def verify_dataset(path: str | os.PathLike) -> str:
-    """Open a dataset, recompute its fields' digests and compare them with those meta.json records; returns its
-    content digest. A field whose numbers changed since it was written raises a DatasetError naming its file. A
-    dataset written before digests were recorded has nothing to compare, and its digest is only computed."""
-    dataset = open_dataset(path)
+    """Open a dataset, recompute its digests and compare them with those meta.json records (`checked_digests`);
+    returns its content digest."""
+    return content_digest(checked_digests(open_dataset(path)))
+
+
+def checked_digests(dataset: EpisodeDataset) -> dict[str, str]:
+    """Each field's digest, recomputed and compared with the recorded one: a field whose numbers changed since it
+    was written, or a `content_sha256` its fields do not give, raises a DatasetError naming the file. A dataset
+    written before digests were recorded has nothing to compare, and its digests are only computed."""
     digests = field_digests(dataset)
     for name, digest in digests.items():
         recorded = dataset.meta.get("fields", {}).get(name, {}).get("sha256")
         if recorded is not None and recorded != digest:
             raise DatasetError(f"{dataset.path / (name + '.npy')}: field '{name}' has SHA-256 {digest[:12]}..., "
                                f"meta.json records {recorded[:12]}...: its numbers changed after it was written")
-    return content_digest(digests)
+    total, recorded = content_digest(digests), dataset.meta.get("content_sha256")
+    if recorded is not None and recorded != total:
+        raise DatasetError(f"{dataset.path / META_FILE}: field 'content_sha256' is {str(recorded)[:12]}..., but the "
+                           f"fields' digests give {total[:12]}...")
+    return digests
 
 
 def _is_int(x: Any) -> bool:

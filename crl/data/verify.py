@@ -13,19 +13,16 @@ import os
 import sys
 from pathlib import Path
 
-from crl.data.format import META_FILE, DatasetError, content_digest, field_digests, open_dataset, verify_dataset
+from crl.data.format import META_FILE, DatasetError, EpisodeDataset, checked_digests, content_digest, open_dataset
 
 
-def record_digests(path: Path) -> bool:
-    """Add the fields' digests and `content_sha256` to a dataset's meta.json if it has none (atomically: the old
-    file is replaced only by a complete new one); returns whether it wrote. Recorded digests are checked first and
-    left alone: a field that no longer matches its digest raises, rather than being recorded anew."""
-    verify_dataset(path)
-    dataset = open_dataset(path)
+def record_digests(dataset: EpisodeDataset, digests: dict[str, str]) -> bool:
+    """Add the fields' digests (`checked_digests`: recomputed and matching whatever is recorded) and
+    `content_sha256` to a dataset's meta.json if it lacks any (atomically: the old file is replaced only by a
+    complete new one); returns whether it wrote. Recorded digests are never changed."""
     fields = dataset.meta.get("fields", {})
-    if "content_sha256" in dataset.meta and all("sha256" in fields.get(name, {}) for name in fields):
+    if "content_sha256" in dataset.meta and all("sha256" in fields.get(name, {}) for name in digests):
         return False
-    digests = field_digests(dataset)
     meta = dict(dataset.meta)
     meta["fields"] = {name: dict(fields.get(name, {})) | {"sha256": digest} for name, digest in digests.items()}
     meta["content_sha256"] = content_digest(digests)
@@ -45,10 +42,10 @@ def main(argv: list[str] | None = None) -> int:
                })
 
     def run(args: dict) -> int:
-        digest = verify_dataset(args["data"])
         dataset = open_dataset(args["data"])
-        recorded = "content_sha256" in dataset.meta
-        wrote = args["record"] and record_digests(args["data"])
+        digests = checked_digests(dataset)  # one pass over the data, however large
+        digest, recorded = content_digest(digests), "content_sha256" in dataset.meta
+        wrote = args["record"] and record_digests(dataset, digests)
         state = ("matches the digests meta.json records" if recorded else
                  "digests now recorded in meta.json" if wrote else
                  "meta.json records no digests; record=true writes them")
