@@ -123,14 +123,13 @@ def main(argv: list[str] | None = None) -> int:
         if own["report"] and suite in TIMING_SUITES:
             raise UsageError(f"report: report=true redraws an experiment suite's table; suite={suite} is a timing "
                              "benchmark (give suite=comparison, ablation, ...)")
-        if suite not in TIMING_SUITES and own["report"]:
-            from crl.bench.report import report_suite
-
-            report = report_suite(suite, own["out"])
-            print(f"{len(report['rows'])} finished runs; results: {own['out'] / suite}/results.md, results.csv, "
-                  f"{suite}.png, {suite}-curves.png")
-            return 0
         if suite not in TIMING_SUITES:
+            outputs = f"results: {own['out'] / suite}/results.md, results.csv, {suite}.png, {suite}-curves.png"
+            if own["report"]:
+                from crl.bench.report import report_suite
+
+                print(f"{len(report_suite(suite, own['out'])['rows'])} finished runs; {outputs}")
+                return 0
             from crl.bench.runner import run_suite
             from crl.bench.suites import split_names
 
@@ -141,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             except KeyboardInterrupt:  # the runs have checkpointed (or finished their evaluation) and stopped
                 print(f"stopped; the same command continues the suite from {own['out'] / suite}", file=sys.stderr)
                 return 130
-            print(f"results: {own['out'] / suite}/results.md, results.csv, {suite}.png, {suite}-curves.png")
+            print(outputs)
             return 0
         steps = own["bench.steps"] or 20
         if suite == "speed":

@@ -10,7 +10,7 @@ import math
 import shlex
 from pathlib import Path
 
-from crl.bench.suites import PRESETS, SUITES, TRAINED_IN, WALL_TIME, Claim, Run, Suite, plan, whose
+from crl.bench.suites import PRESETS, TRAINED_IN, WALL_TIME, Claim, Run, Suite, plan, suite_named, whose
 from crl.config import ConfigError
 
 
@@ -168,9 +168,7 @@ def report_suite(name: str, out: Path) -> dict:
     """Rewrite a suite folder's table and figures from the runs finished there, starting nothing: to read a
     suite a command is still running (its table is otherwise rewritten only as each run ends) or one stopped
     part-way, or to redraw it after this code changed. The preset and grid come from the folder's `suite.json`."""
-    if name not in SUITES:
-        raise ConfigError(f"suite: expected one of {', '.join(SUITES)}, got {name!r}")
-    suite, folder = SUITES[name], out / name
+    suite, folder = suite_named(name), out / name
     record = folder / "suite.json"
     if not record.is_file():
         raise ConfigError(f"out: {folder} holds no suite.json, so no {name} suite has run into {out}; nothing to "

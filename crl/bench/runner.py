@@ -35,6 +35,7 @@ from crl.bench.suites import (
     Suite,
     cell_named,
     plan,
+    suite_named,
     suite_of,
     whose,
 )
@@ -191,11 +192,9 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
     """Run (or continue) a suite, `jobs` runs at a time, then aggregate it; returns the aggregate. A run whose
     weights an earlier run trains waits for it and evaluates its final checkpoint; the random policy is evaluated
     once per task, first."""
-    if name not in SUITES:
-        raise ConfigError(f"suite: expected one of {', '.join(SUITES)}, got {name!r}")
+    suite = suite_named(name)
     if preset not in PRESETS:
         raise ConfigError(f"preset: expected one of {', '.join(PRESETS)}, got {preset!r}")
-    suite = SUITES[name]
     runs = plan(suite, preset, seeds, out, tasks, cells)
     claim_folder(out / suite.name, {"suite": name, "preset": preset, "overrides": list(extra)}, overwrite, log)
     record_grid(out / suite.name, runs)

@@ -102,6 +102,13 @@ SUITES = {
 }
 
 
+def suite_named(name: str) -> Suite:
+    """The suite of that name; any other name is one ConfigError listing the suites."""
+    if name not in SUITES:
+        raise ConfigError(f"suite: expected one of {', '.join(SUITES)}, got {name!r}")
+    return SUITES[name]
+
+
 @dataclass(frozen=True)
 class Run:
     task: str
