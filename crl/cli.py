@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 REQUIRED = object()
+OVERRIDES = "overrides"  # where a Tool with `passthrough` puts the dotted keys it hands on
 
 
 class UsageError(ValueError):
@@ -64,6 +65,10 @@ class Tool:
     prog: str  # "python -m <package>.<tool>"
     summary: str
     args: dict[str, Arg]
+    # Dotted keys under this prefix (e.g. "task.") are the typed schema's own: they are not parsed here but handed
+    # on, in order, as `args[OVERRIDES]`, for crl.config to check against the schema
+    passthrough: str | None = None
+    passthrough_help: str = ""
 
     def help(self) -> str:
         required = " ".join(f"{k}=<{a.describe()}>" for k, a in self.args.items() if a.default is REQUIRED)
@@ -74,22 +79,30 @@ class Tool:
             default = "required" if arg.default is REQUIRED else (
                 "optional" if arg.default is None else f"default: {_show(arg.default)}")
             lines.append(f"  {f'{key}=<{arg.describe()}>':<{width}}  {arg.help} ({default})")
+        if self.passthrough:
+            lines.append(f"  {f'{self.passthrough}<key>=<value>':<{width}}  {self.passthrough_help}")
         return "\n".join(lines)
 
     def parse(self, argv: Iterable[str]) -> dict[str, Any]:
         """The arguments, typed, with defaults filled in; one UsageError naming the first problem."""
         given: dict[str, str] = {}
+        handed_on: list[str] = []
+        keys = ", ".join([*self.args, *([f"{self.passthrough}<key>"] if self.passthrough else [])])
         for arg in argv:
             key, sep, value = arg.partition("=")
             if not sep:
-                raise UsageError(f"{arg!r}: expected key=value; keys: {', '.join(self.args)}")
+                raise UsageError(f"{arg!r}: expected key=value; keys: {keys}")
+            if self.passthrough and key.startswith(self.passthrough) and len(key) > len(self.passthrough):
+                handed_on.append(arg)
+                continue
             if key not in self.args:
-                raise UsageError(f"{key}: unknown key; keys: {', '.join(self.args)}")
+                raise UsageError(f"{key}: unknown key; keys: {keys}")
             given[key] = value
         missing = [k for k, a in self.args.items() if a.default is REQUIRED and k not in given]
         if missing:
             raise UsageError(f"missing {', '.join(f'{k}=' for k in missing)} ({self.prog} --help lists the keys)")
-        return {k: a.convert(k, given[k]) if k in given else a.default for k, a in self.args.items()}
+        parsed = {k: a.convert(k, given[k]) if k in given else a.default for k, a in self.args.items()}
+        return {**parsed, OVERRIDES: handed_on} if self.passthrough else parsed
 
     def main(self, argv: Sequence[str] | None, body: Callable[[dict[str, Any]], int],
              errors: tuple[type[BaseException], ...] = ()) -> int:

@@ -1,10 +1,11 @@
 """Scripted offline data collection shared by every task: parallel rollouts, one atomic dataset write.
 
     python -m tasks.collect task=<name|all> [transitions=250000 | episodes=N] [out=<path>] [workers=2]
-                            [image_size=48] [seed=0] [overwrite=true | resume=true]
+                            [image_size=48] [seed=0] [overwrite=true | resume=true] [task.<key>=<value> ...]
 
 `task=all` is the mixed tabletop dataset that serves all five manipulation tasks. Without `out=` the dataset goes
-where `python -m crl.train task=<name>` looks for it (its cache), so collecting first and training later reuse it.
+where `python -m crl.train task=<name>` looks for it (its cache), so collecting first and training later reuse it;
+`task.<key>=` overrides (say `task.options.supersample=2`) give the dataset a run with the same overrides looks for.
 
 A task supplies an environment factory and a scripted policy with `reset(env, rng)` and
 `select_action(obs, env, rng)` (and optionally `episode_info()`, a dict of labels such as the primitives it ran,
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from crl.cli import Arg, Tool
+from crl.cli import OVERRIDES, Arg, Tool
 from crl.data.format import DatasetWriter
 
 EnvFactory = Callable[[], Any]
@@ -165,7 +166,8 @@ CLI = Tool("python -m tasks.collect", "Collect a task's offline dataset with its
     "seed": Arg(int, None, help="collection seed (default: the task's)"),
     "overwrite": Arg(bool, False, help="replace an existing dataset"),
     "resume": Arg(bool, False, help="keep an existing dataset collected with the same settings"),
-})
+}, passthrough="task.", passthrough_help="any key of the task's config, as crl.train takes it (e.g. "
+   "task.options.supersample=2): the dataset that training with it looks for")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -185,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
             overrides += [f"task.collect.episodes={args['episodes']}", "task.collect.transitions=null"]
         overrides += [f"task.collect.{k}={args[k]}" for k in ("workers", "seed") if args[k] is not None]
         overrides += [f"task.image_size={args['image_size']}"] if args["image_size"] is not None else []
+        overrides += args[OVERRIDES]
         try:
             cfg = load_config(overrides)
         except ConfigError as exc:

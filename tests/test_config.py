@@ -93,6 +93,22 @@ def test_the_tools_command_line_is_typed_strict_and_ranged():
     assert "n=<int >= 1>" in help_text and "how many (default: 3)" in help_text and "where (required)" in help_text
 
 
+def test_a_tools_passthrough_keys_are_handed_on_in_order_and_not_parsed():
+    from crl.cli import OVERRIDES, Arg, Tool, UsageError
+
+    tool = Tool("python -m t", "A tool.", {"task": Arg(str), "n": Arg(int, 3)}, passthrough="task.",
+                passthrough_help="the task's config")
+    assert tool.parse(["task=drawer", "task.options.k=2", "n=4", "task.obs=state"]) == {
+        "task": "drawer", "n": 4, OVERRIDES: ["task.options.k=2", "task.obs=state"]}
+    assert tool.parse(["task=drawer"])[OVERRIDES] == []
+    with pytest.raises(UsageError, match=r"^task\.: unknown key; keys: task, n, task\.<key>$"):
+        tool.parse(["task=drawer", "task.=1"])
+    with pytest.raises(UsageError, match=r"^algo\.lr: unknown key"):
+        tool.parse(["task=drawer", "algo.lr=1"])
+    assert "task.<key>=<value>" in tool.help() and "the task's config" in tool.help()
+    assert OVERRIDES not in Tool("python -m t", "A tool.", {"n": Arg(int, 3)}).parse(["n=1"])
+
+
 @pytest.mark.parametrize("module", ["tasks.collect", "tasks.oracle", "tasks.report", "real_eval.synth",
                                     "real_eval.convert", "real_eval.offline", "real_eval.replay", "real_eval.run",
                                     "crl.export", "crl.data.verify"])

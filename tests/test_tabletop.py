@@ -232,6 +232,25 @@ def test_collect_cli_writes_a_dataset_the_core_loader_reads(tmp_path, capsys):
     assert json.loads(before)["num_frames"] == ds.num_frames
 
 
+def test_collect_takes_the_task_keys_training_takes_and_files_the_dataset_under_their_settings(tmp_path, capsys):
+    """`task.options.supersample=2` must give the dataset `crl.train task.options.supersample=2` looks for: its
+    collection key, antialiased frames; the same folder without the override is another dataset."""
+    from crl.config import load_config
+    from crl.tasks import collection_key
+
+    out = tmp_path / "aa"
+    assert collect_main(["task=all", "episodes=2", f"out={out}", "workers=1", "task.options.supersample=2"]) == 0
+    key = open_dataset(out).meta["collection"]["key"]
+    size = ["task.collect.episodes=2", "task.collect.transitions=null", "task.collect.workers=1"]
+    assert key == collection_key(load_config(["task=drawer", *size, "task.options.supersample=2"]).task)
+    assert key != collection_key(load_config(["task=drawer", *size]).task)
+    assert collect_main(["task=all", "episodes=2", f"out={out}", "resume=true", "task.options.supersample=2"]) == 0
+    assert collect_main(["task=all", "episodes=2", f"out={out}", "resume=true"]) == 2
+    assert "other settings" in capsys.readouterr().err
+    assert collect_main(["task=all", "episodes=2", f"out={tmp_path / 'x'}", "task.options.supersampel=2"]) == 2
+    assert "supersampel" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
 def test_collecting_with_worker_processes_prints_nothing_but_its_summary(tmp_path):
     """Each worker renders through EGL; one that left its renderer to the interpreter's teardown printed four
     "Exception ignored" tracebacks at the end of every collection, the README's first command included."""
