@@ -12,7 +12,7 @@ import pytest
 
 from crl.bench.report import aggregate, read_run, record_grid, reported_runs
 from crl.bench.runner import _add_wall_time, claim_folder, command, next_to_start
-from crl.bench.suites import IMAGE_ONLY, PRESETS, SUITES, Run, plan
+from crl.bench.suites import IMAGE_ONLY, PRESETS, SUITES, Run, plan, seed_range
 from crl.config import ConfigError
 
 
@@ -45,6 +45,28 @@ def test_a_ready_evaluation_starts_before_any_training_and_trainings_keep_the_pl
     waiting.remove(borrow_crl0)
     assert next_to_start(waiting, can_start, kind) is drawer_bc0  # no evaluation can start: the plan's order
     assert next_to_start([borrow_bc0, borrow_bc1], can_start, kind) is None  # their trainings have not finished
+
+
+def test_a_seed_range_plans_those_seeds_and_its_folder_reports_them_with_the_seeds_run_elsewhere(tmp_path):
+    """`seeds=1:3` on a second machine, its run folders copied into the first machine's out= where seed 0 has
+    finished: one table over seeds 0-2."""
+    assert seed_range("3") == range(3) and seed_range("1:3") == range(1, 3)
+    suite = SUITES["ablation"]
+    second = plan(suite, "cpu", seed_range("1:3"), tmp_path, cells=("stable_crl", "no_layernorm"))
+    assert [(r.cell.name, r.seed) for r in second] == [("stable_crl", 1), ("no_layernorm", 1),
+                                                        ("stable_crl", 2), ("no_layernorm", 2)]
+    whole = plan(suite, "cpu", 3, tmp_path, cells=("stable_crl", "no_layernorm"))
+    assert second == whole[2:]  # the same folders as the whole command's
+    for run, success in zip(whole, (0.7, 0.3, 0.6, 0.4, 0.8, 0.2), strict=True):
+        _finished(run, success, success, success, 0.34, [])
+    (tmp_path / "ablation" / "suite.json").write_text(json.dumps({"suite": "ablation", "preset": "cpu",
+                                                                  "overrides": []}))
+    reported = reported_runs(suite, "cpu", 3, tmp_path, second)
+    assert reported == whole
+    aggregate(suite, reported, tmp_path / "ablation")
+    md = (tmp_path / "ablation" / "results.md").read_text()
+    assert "| stable_crl | 0.70 ± 0.10 |" in md and "| no_layernorm | 0.30 ± 0.10 |" in md
+    assert "`python -m crl.bench suite=ablation seeds=3 preset=cpu cells=stable_crl,no_layernorm" in md
 
 
 def test_pixel_only_cells_are_left_out_of_the_state_preset_and_cells_can_be_chosen(tmp_path):
@@ -623,15 +645,18 @@ def test_runs_side_by_side_share_the_cores_unless_the_user_chose_threads():
     assert resources_per_job(4, [], cores=2) == ["perf.threads=1", "eval.workers=1"]  # never below one
 
 
-def test_bad_suite_arguments_name_the_key(capsys):
+def test_bad_suite_arguments_name_the_key(capsys, tmp_path):
     from crl.bench import main
 
     assert main(["suite=nope"]) == 2
     assert "suite: expected one of step, speed, pieces, precision, comparison, ablation" in capsys.readouterr().err
     assert main(["suite=comparison", "preset=gpu"]) == 2
     assert "preset: expected one of cpu, state, paper, smoke, got 'gpu'" in capsys.readouterr().err
-    assert main(["suite=comparison", "seeds=0"]) == 2
-    assert "seeds: expected int >= 1, got 0" in capsys.readouterr().err
+    for bad in ("0", "2:1", "-1:2", "a", "1:b", "1:2:3"):
+        assert main(["suite=comparison", f"seeds={bad}", f"out={tmp_path / 'out'}"]) == 2
+        assert (f"seeds: expected a count n >= 1 (seeds 0 to n-1) or first:stop with 0 <= first < stop (seeds first "
+                f"to stop-1), got '{bad}'") in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_suite_folder_of_another_setting_is_refused_and_overwrite_sets_it_aside(tmp_path):

@@ -12,6 +12,8 @@
         a cell named with parentheses for the shell: 'cells=stable_crl,mlp(256,2)'); an out=
         holding the suite's results of another preset or other overrides is refused unless overwrite=true;
         `jobs=2` runs two at a time, sharing the cores (perf.threads, eval.workers) unless those are given;
+        `seeds=n` runs seeds 0 to n-1 and `seeds=first:stop` seeds first to stop-1 (to split the seeds over
+        machines, whose run folders then go into one out=);
         `report=true` only rewrites the table and figures from the runs finished in out= (suite= and out= alone
         are read; preset and grid come from the folder), starting nothing
 
@@ -37,7 +39,7 @@ def _bench_args() -> dict:
     from crl.cli import Arg
 
     return {"suite": Arg(str, "step", choices=(*TIMING_SUITES, *SUITES)), "latency": Arg(Path, None),
-            "seeds": Arg(int, 3, min=1), "preset": Arg(str, "cpu", choices=tuple(PRESETS)),
+            "seeds": Arg(str, "3"), "preset": Arg(str, "cpu", choices=tuple(PRESETS)),
             "out": Arg(Path, Path("bench-out")), "tasks": Arg(str, None), "cells": Arg(str, None),
             "overwrite": Arg(bool, False), "jobs": Arg(int, 1, min=1), "report": Arg(bool, False),
             "bench.steps": Arg(int, None, min=1), "bench.warmup": Arg(int, 5, min=0),
@@ -131,12 +133,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{len(report_suite(suite, own['out'])['rows'])} finished runs; {outputs}")
                 return 0
             from crl.bench.runner import run_suite
-            from crl.bench.suites import split_names
+            from crl.bench.suites import seed_range, split_names
 
             tasks, cells = (split_names(own[k]) if own[k] else None for k in ("tasks", "cells"))
             try:
-                run_suite(suite, own["preset"], own["seeds"], own["out"], rest, tasks, cells, own["overwrite"],
-                          jobs=own["jobs"])
+                run_suite(suite, own["preset"], seed_range(own["seeds"]), own["out"], rest, tasks, cells,
+                          own["overwrite"], jobs=own["jobs"])
             except KeyboardInterrupt:  # the runs have checkpointed (or finished their evaluation) and stopped
                 print(f"stopped; the same command continues the suite from {own['out'] / suite}", file=sys.stderr)
                 return 130

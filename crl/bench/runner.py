@@ -186,7 +186,7 @@ def _by_task(runs: list[Run]) -> dict[str, list[Run]]:
     return grouped
 
 
-def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
+def run_suite(name: str, preset: str, seeds: int | range, out: Path, extra: list[str],
               tasks: tuple[str, ...] | None = None, cells: tuple[str, ...] | None = None, overwrite: bool = False,
               log=print, jobs: int = 1) -> dict:
     """Run (or continue) a suite, `jobs` runs at a time, then aggregate it; returns the aggregate. A run whose
@@ -198,7 +198,7 @@ def run_suite(name: str, preset: str, seeds: int, out: Path, extra: list[str],
     runs = plan(suite, preset, seeds, out, tasks, cells)
     claim_folder(out / suite.name, {"suite": name, "preset": preset, "overrides": list(extra)}, overwrite, log)
     record_grid(out / suite.name, runs)
-    reported = reported_runs(suite, preset, seeds, out, runs)
+    reported = reported_runs(suite, preset, seeds if isinstance(seeds, int) else seeds.stop, out, runs)
     randoms = random_runs(runs, extra)
     shared = [*resources_per_job(jobs, extra), *(["eval.random_baseline=false"] if randoms else [])]
     source, keys = shared_trainings(runs, preset, [*extra, *shared], finished_trainings(out, suite))

@@ -127,10 +127,25 @@ def split_names(text: str) -> tuple[str, ...]:
     return tuple(name for name in re.split(r",(?![^()]*\))", text) if name)
 
 
-def plan(suite: Suite, preset: str, seeds: int, out: Path, tasks: tuple[str, ...] | None = None,
+def seed_range(text: str) -> range:
+    """The seeds a `seeds=` value names: a count `n` (seeds 0 to n-1) or `first:stop` (seeds first to stop-1), the
+    form for splitting a suite's seeds over machines whose run folders are then copied into one `out=`."""
+    first, sep, stop = text.partition(":")
+    try:
+        seeds = range(int(first), int(stop)) if sep else range(int(text))
+    except ValueError:
+        seeds = range(0)
+    if not seeds or seeds.start < 0:
+        raise ConfigError(f"seeds: expected a count n >= 1 (seeds 0 to n-1) or first:stop with 0 <= first < stop "
+                          f"(seeds first to stop-1), got {text!r}")
+    return seeds
+
+
+def plan(suite: Suite, preset: str, seeds: int | range, out: Path, tasks: tuple[str, ...] | None = None,
          cells: tuple[str, ...] | None = None) -> list[Run]:
     """Every run of the suite, in the order they will run: seed-major, so that a stopped suite has every cell at
-    the same number of seeds. `tasks`/`cells` restrict it; pixel-only cells are left out of the state preset."""
+    the same number of seeds. `seeds` is a count (seeds 0 to n-1) or a range; `tasks`/`cells` restrict it;
+    pixel-only cells are left out of the state preset."""
     if cells:
         unknown = [c for c in cells if c not in {cell.name for cell in suite.cells}]
         if unknown:
@@ -140,7 +155,7 @@ def plan(suite: Suite, preset: str, seeds: int, out: Path, tasks: tuple[str, ...
     kept = [c for c in suite.cells
             if not (preset == "state" and IMAGE_ONLY in c.tags) and (not cells or c.name in cells)]
     return [Run(task, cell, seed, out / suite.name / task / safe_name(cell.name) / f"seed{seed}")
-            for seed in range(seeds) for task in chosen for cell in kept]
+            for seed in (range(seeds) if isinstance(seeds, int) else seeds) for task in chosen for cell in kept]
 
 
 def safe_name(name: str) -> str:
