@@ -45,3 +45,19 @@ def test_out_of_range_counts_and_a_missing_latency_file_are_one_line_errors(tmp_
     assert capsys.readouterr().err.strip() == "error: bench.steps: expected int >= 1, got 0"
     assert main([f"latency={tmp_path / 'none.onnx'}"]) == 2
     assert "is not a file (expected a .ckpt, .pt or .onnx policy)" in capsys.readouterr().err
+
+
+def test_the_precision_check_compares_fp32_and_bf16_critic_gradients_per_tensor(reach_dataset, tmp_path, capsys):
+    out = tmp_path / "precision.json"
+    assert main(["suite=precision", "experiment=smoke", f"data.path={reach_dataset}", "bench.steps=1",
+                 f"bench.out={out}"]) == 0
+    assert "device: cpu" in capsys.readouterr().out
+    result = json.loads(out.read_text())["result"]
+    assert result["config"]["device"] == "cpu"
+    for stage in ("init", "after_1_fp32_steps"):
+        report = result[stage]
+        # the critic loss is computed in fp32 under autocast too, from logits of fp32 heads: bf16 rounds only inside
+        assert report["loss_bf16"] == pytest.approx(report["loss_fp32"], rel=1e-3)
+        names = [row["tensor"] for row in report["params"]]
+        assert "encoder.net.0.weight" in names and all(-1 <= row["cos"] <= 1 for row in report["params"])
+        assert all(0 <= row["grad_common"] <= 1 + 1e-9 for row in report["activations"])

@@ -423,6 +423,50 @@ def test_shared_encodings_give_the_same_losses_and_gradients_as_separate_passes(
         torch.testing.assert_close(m1[key], m0[key], rtol=1e-5, atol=1e-7, msg=key)
 
 
+def _losses_and_gradients(m, batch, bf16: bool):
+    m.zero_grad(set_to_none=True)
+    with torch.autocast(batch["observation"].device.type, dtype=torch.bfloat16, enabled=bf16):
+        loss_actor, loss_critic, _ = m.compute_losses(batch, m._generator(_TRAIN_STREAM, 0))
+    (loss_actor + loss_critic).backward()
+    grads = {n: p.grad.double().flatten() for n, p in m.named_parameters() if p.grad is not None}
+    m.zero_grad(set_to_none=True)
+    return loss_actor.item(), loss_critic.item(), grads
+
+
+def _cosine(a, b):
+    return float(a @ b / (a.norm() * b.norm()))
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="no CUDA device"))])
+@pytest.mark.parametrize("objective", ["td", "mc"])
+def test_under_bf16_autocast_the_losses_are_fp32s_and_the_gradients_point_where_fp32s_do(objective, device):
+    """The fast path's bf16 against fp32 on one batch, identical weights, at the cold initialisation (D4), where
+    bf16 once failed: every logit is ~1e-24, and the TD gradient on a negative is 0.99 * (-0.5) + 0.5, a difference
+    bf16 kept one bit of (weight cosines 0.02-0.17). Losses, logits and the critic's final layers now run in fp32.
+    The final layers' biases are left out: their gradient is the batch sum of dL/dphi, zero up to rounding in
+    either precision (docs/performance.md)."""
+    cfg = load_config(["experiment=default", f"algo.critic_objective={objective}", "algo.mlp_width=64",
+                       "perf.share_encodings=true"])
+    torch.manual_seed(0)
+    m = StableCRL(to_container(cfg), (48, 48, 3), A, [-1.0] * A, [1.0] * A).to(device)
+    g = torch.Generator().manual_seed(0)
+    batch = {k: torch.rand(16, 3, 48, 48, generator=g).to(device) for k in ("observation", "next_observation", "goal")}
+    batch["action"] = (torch.rand(16, A, generator=g) * 2 - 1).to(device)
+    actor32, critic32, grads32 = _losses_and_gradients(m, batch, bf16=False)
+    actor16, critic16, grads16 = _losses_and_gradients(m, batch, bf16=True)
+    assert actor16 == pytest.approx(actor32, rel=1e-4) and critic16 == pytest.approx(critic32, rel=1e-4)
+    for net in ("actor.", "critic."):
+        names = [n for n in grads32 if n.startswith(net)]
+        whole = _cosine(torch.cat([grads32[n] for n in names]), torch.cat([grads16[n] for n in names]))
+        assert whole > 0.99, (net, whole)
+    final_layers = {f"critic.{head}.{k}.{len(m.critic.phi[0]) - 1}" for head in ("phi", "psi")
+                    for k in range(len(m.critic.phi))}
+    for name, grad in grads32.items():
+        if not (name.endswith(".bias") and name.removesuffix(".bias") in final_layers):
+            assert _cosine(grad, grads16[name]) > 0.95, name
+
+
 def test_state_observations_use_mlp_encoders_standardised_by_the_data():
     cfg = load_config(["experiment=smoke", "task.obs=state", "algo.state_encoder=[16,8]"])
     m = StableCRL(to_container(cfg), (4,), A, [-1.0] * A, [1.0] * A,

@@ -3,9 +3,10 @@
     python -m crl.bench suite=precision [experiment=... task=... algo.*=...] [bench.steps=50] [bench.out=file.json]
 
 On one batch of the run's dataset (collected into the cache if missing) it computes the critic loss's gradient in
-fp32 and under bf16 autocast (the `perf.bf16_*` switches apply to the bf16 pass), at initialisation and again after
-`bench.steps` fp32 training steps, and prints per parameter tensor the gradient norm and the cosine between the
-two, and for each intermediate activation of the critic (encoder features, every hidden layer, phi and psi):
+fp32 and under bf16 autocast, on the GPU where the run would train on one (`trainer.accelerator`) and else on the
+CPU, at initialisation and again after `bench.steps` fp32 training steps, and prints per parameter tensor the
+gradient norm and the cosine between the two, and for each intermediate activation of the critic (encoder features,
+every hidden layer, phi and psi):
 
 - `act_diff`: the share of the activation's energy that differs between samples, 1 - B |mean_b x_b|^2 / sum_b
   |x_b|^2. bf16 keeps about 3 significant digits (relative error 2^-9), so a share much below 1e-5 means the
@@ -68,9 +69,10 @@ def critic_gradients(module, batch: dict, bf16: bool, seed: int = 0) -> dict:
     module.zero_grad(set_to_none=True)
     records, handles = _capture(module.critic)
     try:
-        context = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext()
+        device = batch["observation"].device
+        context = torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else nullcontext()
         with context:
-            _, loss_critic, metrics = module.compute_losses(batch, torch.Generator().manual_seed(seed))
+            _, loss_critic, metrics = module.compute_losses(batch, torch.Generator(device).manual_seed(seed))
         loss_critic.backward()
     finally:
         for handle in handles:
@@ -127,17 +129,24 @@ def run(cfg, steps: int = 50, out: str | None = None) -> dict:
 
     L.seed_everything(cfg.seed, verbose=False)
     dm = GoalDataModule.from_config(ensure_dataset(cfg), cfg, val_fraction=0.0, val_batches=0)
-    module = StableCRL.for_data(cfg, dm)
+    # a GPU where the run would use one (its bf16 is tensor-core bf16, not the CPU's), else the CPU
+    device = torch.device("cuda" if cfg.trainer.accelerator in ("auto", "gpu", "cuda") and torch.cuda.is_available()
+                          else "cpu")
+    module = StableCRL.for_data(cfg, dm).to(device)
     stream = dm._stream(dm.train_episodes, 0, 0, None)
-    batch = module.prepare_batch(stream.batch(10**6))  # a batch the training steps below never see
+
+    def batch_at(step: int) -> dict:
+        return module.prepare_batch({k: v.to(device) for k, v in stream.batch(step).items()})
+
+    batch = batch_at(10**6)  # a batch the training steps below never see
     results = {"config": {"batch_size": cfg.data.batch_size, "mlp": [cfg.algo.mlp_width, cfg.algo.mlp_depth],
-                          "objective": cfg.algo.critic_objective.value, "task": cfg.task.name}}
+                          "objective": cfg.algo.critic_objective.value, "task": cfg.task.name, "device": str(device)}}
+    print(f"device: {device}")
     results["init"] = compare(module, batch)
     _print("at initialisation", results["init"])
     actor_opt, critic_opt = module.configure_optimizers()
     for step in range(steps):
-        loss_actor, loss_critic, _ = module.compute_losses(module.prepare_batch(stream.batch(step)),
-                                                           module._generator(_TRAIN_STREAM, step))
+        loss_actor, loss_critic, _ = module.compute_losses(batch_at(step), module._generator(_TRAIN_STREAM, step))
         for opt in (actor_opt, critic_opt):
             opt.zero_grad(set_to_none=True)
         (loss_actor + loss_critic).backward()
