@@ -1,7 +1,9 @@
-"""Lightning callbacks of the project's own: periodic and final evaluation in the task's environment."""
+"""Lightning callbacks of the project's own: periodic and final evaluation in the task's environment, and the
+step count a run shows (a progress bar in a terminal, a line per validation in a log)."""
 
 from __future__ import annotations
 
+import datetime
 import time
 from pathlib import Path
 
@@ -96,3 +98,30 @@ class StepProgressBar(RichProgressBar):
 
     def _get_train_description(self, current_epoch: int) -> str:
         return f"{'Training':{len(self.validation_description)}}"
+
+
+class ProgressLog(L.Callback):
+    """A line per validation for runs without a progress bar (`trainer.progress_bar=false`: background runs, the
+    bench's runs), whose logs would otherwise stay silent for hours: the step, the time per step since the last
+    line, the training time left at that pace, and the monitored validation loss."""
+
+    def __init__(self, monitor: str):
+        self.monitor = monitor
+        self.mark: tuple[float, int] | None = None
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        self.mark = (time.monotonic(), trainer.global_step)  # a resumed run counts from its checkpoint's step
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        if trainer.sanity_checking or self.mark is None or not trainer.is_global_zero:
+            return
+        (then, then_step), now, step = self.mark, time.monotonic(), trainer.global_step
+        if step <= then_step:
+            return
+        per_step = (now - then) / (step - then_step)
+        left = datetime.timedelta(seconds=round(per_step * max(trainer.max_steps - step, 0)))
+        value = trainer.callback_metrics.get(self.monitor)
+        loss = f", {self.monitor} {float(value):.4f}" if value is not None else ""
+        print(f"step {step}/{trainer.max_steps}: {per_step:.3f} s/step since step {then_step}, training left "
+              f"{left}{loss}", flush=True)
+        self.mark = (now, step)

@@ -188,7 +188,8 @@ class TrainerConfig:
     devices: Any = doc(1, "Lightning devices (data.batch_size is the global batch: each device draws its share)")
     strategy: str = doc("auto", "Lightning strategy: auto, ddp (one process per device; gloo on CPUs), ...")
     precision: str = doc("32-true", "Lightning precision, e.g. 32-true or bf16-mixed")
-    progress_bar: bool = doc(True, "rich progress bar")
+    progress_bar: bool = doc(True, "rich progress bar; false prints a line at each validation instead (step, s/step, "
+                                   "training time left)")
 
 
 @dataclass

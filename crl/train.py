@@ -176,15 +176,16 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
     from lightning.pytorch.callbacks import ModelCheckpoint
 
     from crl.algorithms import module_class
-    from crl.callbacks import GoalEvaluation, StepProgressBar
+    from crl.callbacks import GoalEvaluation, ProgressLog, StepProgressBar
     from crl.checkpoint_io import AtomicCheckpointIO
     from crl.loggers import FlushMetricsAtCheckpoints, make_loggers
     from crl.perf import build_at_effective_precision
 
     ckpt_dir = run_dir / "checkpoints"
+    monitor = module_class(cfg.algo.method).checkpoint_monitor
     callbacks = [
         ModelCheckpoint(dirpath=ckpt_dir, filename="best-step{step}", mode="min", save_top_k=1,
-                        monitor=module_class(cfg.algo.method).checkpoint_monitor, auto_insert_metric_name=False),
+                        monitor=monitor, auto_insert_metric_name=False),
         # last.ckpt at every validation, what a killed run resumes from. (ModelCheckpoint's own save_last writes it
         # only when the monitored metric improved, so a kill could lose all training since the best step.)
         ModelCheckpoint(dirpath=ckpt_dir, filename="last", save_top_k=1, monitor=None, enable_version_counter=False),
@@ -192,8 +193,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
         ResumableInterrupt.make(ckpt_dir, run_dir, argv),
         FlushMetricsAtCheckpoints(),
     ]
-    if cfg.trainer.progress_bar:
-        callbacks.append(StepProgressBar())
+    callbacks.append(StepProgressBar() if cfg.trainer.progress_bar else ProgressLog(monitor))
     t = cfg.trainer
 
     def construct():

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import shutil
 
 import numpy as np
@@ -14,8 +15,13 @@ ARTIFACTS = ["config.yaml", "checkpoints/last.ckpt", "metrics.csv", "eval.json",
              "videos/goal_00.gif"]
 
 
-def test_fifty_step_run_writes_every_artifact(smoke_args, tmp_path):
+def test_fifty_step_run_writes_every_artifact(smoke_args, tmp_path, capsys):
     assert main(smoke_args) == 0
+    # without a progress bar (the smoke preset's), a line per validation: step, pace, time left, validation loss
+    progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("step ")]
+    assert [line.split(":")[0] for line in progress] == ["step 20/50", "step 40/50"]
+    assert re.fullmatch(r"step 40/50: \d+\.\d{3} s/step since step 20, training left 0:00:\d\d, "
+                        r"val/critic/loss \d\.\d{4}", progress[1]), progress[1]
     run = tmp_path / "run"
     for name in ARTIFACTS:
         assert (run / name).is_file(), name
@@ -42,14 +48,16 @@ def _params(path):
     return torch.load(path, weights_only=True)["state_dict"]
 
 
-def test_resume_continues_exactly_where_it_stopped(smoke_args, tmp_path):
+def test_resume_continues_exactly_where_it_stopped(smoke_args, tmp_path, capsys):
     straight = [a for a in smoke_args if not a.startswith("run_dir=")]
     assert main([*straight, f"run_dir={tmp_path / 'straight'}", "trainer.max_steps=30"]) == 0
     assert main([*straight, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=15"]) == 0
     first_leg = _rows(tmp_path / "split/metrics.csv")
     ckpt = tmp_path / "split/checkpoints/last.ckpt"
     assert torch.load(ckpt, weights_only=True)["global_step"] == 15
+    capsys.readouterr()
     assert main([*straight, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=30", f"ckpt_path={ckpt}"]) == 0
+    assert re.search(r"^step 20/30: \d+\.\d{3} s/step since step 15,", capsys.readouterr().out, re.M)  # from the resume
     resumed = torch.load(ckpt, weights_only=True)
     assert resumed["global_step"] == 30
     a, b = _params(tmp_path / "straight/checkpoints/last.ckpt"), resumed["state_dict"]
