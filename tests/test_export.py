@@ -162,3 +162,23 @@ def test_sampling_from_a_mean_only_artifact_is_refused(checkpoint, tmp_path, cap
         load_policy(out, sample=True)
     assert evaluate_main([f"ckpt={out}", "eval.actions=sample", f"out={tmp_path / 'e'}"]) == 2
     assert "re-export with sample=true" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+@pytest.mark.parametrize("perf", ["fp32", "fast"])  # fast: bf16 autocast where the GPU has it (Ampere on)
+def test_a_run_trained_on_a_gpu_gives_the_same_actions_on_the_cpu_and_exported(reach_dataset, tmp_path, perf):
+    """Train on a GPU, act on a robot's CPU: the checkpoint's tensors come back to the CPU, and the policy there,
+    the policy on the GPU and the exported program agree with the module's own computation."""
+    run = tmp_path / "run"
+    assert train_main(["experiment=smoke", f"data.path={reach_dataset}", f"run_dir={run}", "logger=none",
+                       "trainer.max_steps=5", "trainer.accelerator=gpu", f"perf={perf}", "eval.workers=1",
+                       "algo.actor_final_init=0.5"]) == 0
+    ckpt = run / "checkpoints/last.ckpt"
+    obs, goal = inputs("real", 4, reach_dataset)
+    expected = expected_actions(ckpt, obs, goal, np.zeros((4, 2), np.float32))
+    np.testing.assert_allclose(load_policy(ckpt, sample=False).select_action(obs, goal), expected, atol=1e-6)
+    on_gpu = load_policy(ckpt, device="cuda", sample=False)
+    assert on_gpu.device.type == "cuda"
+    np.testing.assert_allclose(on_gpu.select_action(obs, goal), expected, atol=1e-4)  # TF32 convolutions there
+    exported = load_policy(export_policy(ckpt, "torchscript", tmp_path / "policy.pt"))
+    np.testing.assert_allclose(exported.select_action(obs, goal), expected, atol=1e-5)
