@@ -38,6 +38,9 @@ def test_one_configuration_prints_and_writes_its_timings(tmp_path, capsys):
     assert "full loop" in printed and "bare eager reference" in printed and "machine: matmul" in printed
     result = json.loads(out.read_text())["result"]
     assert result["full_ms"] > 0 and result["reference_ms"] > 0 and 0 <= result["outside_share"] < 1
+    # the smoke batch: 16 x (observation, next observation, goal) 48 px uint8 frames, and the rest
+    assert result["data_ms"] > 0 and result["batch_megabytes"] >= 16 * 3 * 48 * 48 * 3 / 1e6
+    assert "ms in one process" in printed
 
 
 def test_out_of_range_counts_and_a_missing_latency_file_are_one_line_errors(tmp_path, capsys):

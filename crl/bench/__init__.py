@@ -90,15 +90,16 @@ def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
     """The full loop and the bare reference for one configuration."""
     import tempfile
 
-    from crl.bench.step import synthetic_dataset, time_full_loop, time_reference_step
+    from crl.bench.step import synthetic_dataset, time_batch_assembly, time_full_loop, time_reference_step
 
     with tempfile.TemporaryDirectory() as tmp:
         path = synthetic_dataset(Path(tmp) / "data", cfg.task.image_size, action_dim)
         full = time_full_loop(cfg, path, steps, warmup)
+        data = time_batch_assembly(cfg, path, steps)
     obs_shape = (cfg.task.image_size,) * 2 + (3,) if cfg.task.obs.value == "image" else (12,)
     reference = time_reference_step(cfg, obs_shape, action_dim, steps, warmup, full["device"])
     return {"full_ms": full["ms"], "reference_ms": reference["ms"], "outside_share": full["outside_share"],
-            "device": full["device"]}
+            "data_ms": data["ms"], "batch_megabytes": data["megabytes"], "device": full["device"]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"objective={a.critic_objective.value}: full loop {result['full_ms']:.1f} ms/step "
                       f"({d.batch_size / result['full_ms'] * 1000:.0f} transitions/s, "
                       f"{100 * result['outside_share']:.1f}% outside the step); bare eager reference "
-                      f"{result['reference_ms']:.1f} ms/step")
+                      f"{result['reference_ms']:.1f} ms/step; a batch ({result['batch_megabytes']:.1f} MB) "
+                      f"assembled in {result['data_ms']:.1f} ms in one process")
     except (ConfigError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

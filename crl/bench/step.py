@@ -84,6 +84,24 @@ def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, f
             "outside_share": float(1 - compute.sum() / per_step.sum()), "device": str(trainer.strategy.root_device)}
 
 
+def time_batch_assembly(cfg, data_path: Path, batches: int, warmup: int = 2) -> dict[str, float]:
+    """ms to assemble one training batch (sampled transitions, relabelled goals, uint8 frames) in one process, as
+    the DataLoader does with `data.num_workers=0`, between two training steps. On a device whose step is shorter,
+    `data.num_workers` worker processes hide it."""
+    from crl.data.datamodule import GoalDataModule
+
+    dm = GoalDataModule.from_config(data_path, cfg, val_fraction=0.0, val_batches=0)
+    dm.setup("fit")
+    stream = dm._stream(dm.train_episodes, 0, 0, None)
+    for step in range(warmup):
+        stream.batch(10**6 + step)
+    start = time.perf_counter()
+    for step in range(batches):
+        batch = stream.batch(step)
+    ms = 1000 * (time.perf_counter() - start) / batches
+    return {"ms": ms, "megabytes": sum(v.numel() * v.element_size() for v in batch.values()) / 1e6}
+
+
 def reference_step_fn(cfg, obs_shape: tuple[int, ...], action_dim: int, device: torch.device):
     """The bare eager reference: a closure running one step on an in-memory batch, and its networks.
 
