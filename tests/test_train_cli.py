@@ -344,3 +344,15 @@ def test_perf_fast_trains_in_fp32_where_bf16_would_be_emulated(smoke_args, tmp_p
     assert f"precision: {ran}" in config and "bf16_fallback: true" in config
     hparams = torch.load(tmp_path / "run/checkpoints/last.ckpt", weights_only=True)["hyper_parameters"]
     assert hparams["config"]["trainer"]["precision"] == ran  # what a resumed or evaluated run reads
+
+
+def test_worker_processes_assemble_the_same_batches_so_a_run_ends_with_the_same_weights(smoke_args, tmp_path):
+    """`data.num_workers=2` (for a GPU whose step is shorter than a batch's assembly) changes where batches are
+    made, not which: worker w serves steps w, w + 2, ... and the loader reads them round-robin."""
+    straight = [a for a in smoke_args if not a.startswith("run_dir=")]
+    for workers in (0, 2):
+        assert main([*straight, f"run_dir={tmp_path / f'w{workers}'}", "trainer.max_steps=12",
+                     f"data.num_workers={workers}", "eval.num_goals=1", "eval.random_baseline=false"]) == 0
+    a, b = (_params(tmp_path / f"w{w}/checkpoints/last.ckpt") for w in (0, 2))
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
