@@ -100,6 +100,9 @@ class AlgoConfig:
     repr_dim: int = doc(16, "dimension of phi(s,a) and psi(g)")
     twin_critics: bool = doc(True, "two independent (phi, psi) heads; min over twins where a value is used")
     encoder: Encoder = doc(Encoder.cnn, "D1: image encoder")
+    encoder_weights: str | None = doc(None, "encoder=resnet18: a local file of torchvision's ImageNet ResNet-18 "
+                                      "weights (resnet18-f37072fd.pth) to start the encoders from, inputs "
+                                      "standardised as ImageNet's; null = random init (nothing is downloaded)")
     cnn_channels: list[int] = doc(lambda: [32, 64, 64], "D1: channels of the conv layers", factory=True)
     cnn_kernels: list[int] = doc(lambda: [8, 4, 3], "D1: kernel sizes", factory=True)
     cnn_strides: list[int] = doc(lambda: [4, 2, 1], "D1: strides", factory=True)
@@ -417,6 +420,8 @@ def validate(cfg: DictConfig) -> None:
         (cfg.task.image_size >= 8, "task.image_size", "at least 8 pixels"),
         (cfg.perf.threads is None or cfg.perf.threads >= 1, "perf.threads", "a positive integer or null"),
         (all(w >= 1 for w in a.state_encoder), "algo.state_encoder", "a list of positive layer widths"),
+        (a.encoder_weights is None or a.encoder == Encoder.resnet18, "algo.encoder_weights",
+         "null unless algo.encoder=resnet18 (the file holds a ResNet-18's weights)"),
         (cfg.logger in ("tensorboard", "wandb", "none"), "logger", "one of tensorboard, wandb, none"),
     ]
     for ok, key, expected in checks:

@@ -23,7 +23,7 @@ from torch import nn
 from crl.augment import maybe_random_crop
 from crl.config import CriticObjective, from_container
 from crl.losses import actor_loss, contrastive_metrics, mc_critic_loss, td_critic_loss, td_importance_weight
-from crl.networks import build_networks, to_float_image
+from crl.networks import build_networks, load_resnet18_weights, read_resnet18_weights, to_float_image
 
 _TRAIN_STREAM, _VAL_STREAM = 0, 1
 
@@ -82,9 +82,12 @@ class GoalConditionedModule(L.LightningModule):
         from crl.config import to_container
 
         space = datamodule.dataset.meta["action_space"]
-        return cls(config=to_container(cfg), obs_shape=datamodule.obs_shape, action_dim=datamodule.action_dim,
-                   action_low=space["low"], action_high=space["high"], action_stats=datamodule.action_stats,
-                   state_stats=datamodule.state_stats)
+        module = cls(config=to_container(cfg), obs_shape=datamodule.obs_shape, action_dim=datamodule.action_dim,
+                     action_low=space["low"], action_high=space["high"], action_stats=datamodule.action_stats,
+                     state_stats=datamodule.state_stats)
+        if cfg.algo.encoder_weights:  # a fresh module only: a checkpoint carries the weights, not the file
+            load_resnet18_weights(module, read_resnet18_weights(cfg.algo.encoder_weights))
+        return module
 
     # ----------------------------------------------------------------------------------------------- randomness
     def _generator(self, stream: int, index: int) -> torch.Generator:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -98,12 +99,17 @@ class ConvEncoder(nn.Module):
         return self.net(images)
 
 
+IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)  # torchvision's ImageNet transforms
+
+
 class ResNetEncoder(nn.Module):
     """torchvision's ResNet-18 trunk (random init: nothing is downloaded), global-average-pooled to 512 features;
     the first conv takes `in_channels` (6 for the actor's stacked observation and goal). The paper's ablation
-    (App. F) finds it overfits where the shallow CNN does not; the real-robot JAX version uses a ResNet."""
+    (App. F) finds it overfits where the shallow CNN does not; the real-robot JAX version uses a ResNet.
+    `imagenet_inputs`: standardise each RGB channel as ImageNet's weights were trained to see it
+    (`load_resnet18_weights` puts those weights in)."""
 
-    def __init__(self, in_channels: int):
+    def __init__(self, in_channels: int, imagenet_inputs: bool = False):
         super().__init__()
         from torchvision.models import resnet18
 
@@ -112,9 +118,59 @@ class ResNetEncoder(nn.Module):
         net.fc = nn.Identity()
         self.net = net
         self.out_dim = 512
+        self.standardise = imagenet_inputs
+        if imagenet_inputs:
+            stack = in_channels // 3
+            self.register_buffer("mean", torch.tensor(IMAGENET_MEAN * stack).view(1, -1, 1, 1))
+            self.register_buffer("std", torch.tensor(IMAGENET_STD * stack).view(1, -1, 1, 1))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.net(images)
+        return self.net((images - self.mean) / self.std if self.standardise else images)
+
+
+def read_resnet18_weights(path: str | Path) -> dict[str, torch.Tensor]:
+    """torchvision's ImageNet ResNet-18 state_dict from a local file (`ResNet18_Weights.IMAGENET1K_V1`, as
+    torchvision saves it), less the classifier; one ValueError naming the file and what is wrong with it."""
+    from torchvision.models import resnet18
+
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise ValueError(f"algo.encoder_weights: {path} is not a file (expected torchvision's ResNet-18 ImageNet "
+                         "weights, e.g. resnet18-f37072fd.pth)")
+    try:
+        given = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is one error naming it
+        raise ValueError(f"algo.encoder_weights: {path} is not a readable torch file ({exc})") from None
+    given = given.get("state_dict", given) if isinstance(given, dict) else given
+    if not isinstance(given, dict):
+        raise ValueError(f"algo.encoder_weights: {path} holds a {type(given).__name__}, not a state_dict")
+    expected = {k: v for k, v in resnet18(weights=None).state_dict().items() if not k.startswith("fc.")}
+    given = {k: v for k, v in given.items() if not k.startswith("fc.")}
+    # files saved before BatchNorm counted its batches have no num_batches_tracked: it starts at 0 either way
+    missing = [k for k in expected if k not in given and not k.endswith("num_batches_tracked")]
+    unexpected = [k for k in given if k not in expected]
+    wrong = [k for k in expected if k in given and tuple(given[k].shape) != tuple(expected[k].shape)]
+    if missing or unexpected or wrong:
+        problems = [f"{what}: {', '.join(keys[:3])}{' ...' if len(keys) > 3 else ''}"
+                    for what, keys in (("missing", missing), ("unexpected", unexpected), ("other shape", wrong))
+                    if keys]
+        raise ValueError(f"algo.encoder_weights: {path} is not a ResNet-18 state_dict ({'; '.join(problems)})")
+    return {k: given.get(k, v) for k, v in expected.items()}
+
+
+def load_resnet18_weights(module: nn.Module, weights: dict[str, torch.Tensor]) -> int:
+    """Put ImageNet weights into every ResNet-18 encoder of `module`, target copies included (so targets still
+    equal their online networks); returns how many. An encoder of k stacked images (the actor sees observation
+    and goal) gets the RGB filters of the first conv tiled k times and divided by k, so that k copies of one image
+    give ImageNet's features of it."""
+    encoders = [m for m in module.modules() if isinstance(m, ResNetEncoder)]
+    for encoder in encoders:
+        stack = encoder.net.conv1.in_channels // 3
+        own = dict(weights, **{"conv1.weight": weights["conv1.weight"].repeat(1, stack, 1, 1) / stack})
+        with torch.no_grad():
+            for name, tensor in encoder.net.state_dict(keep_vars=True).items():
+                tensor.copy_(own[name])
+    return len(encoders)
 
 
 class Fp32Linear(nn.Linear):
@@ -259,7 +315,7 @@ def build_encoder(algo: Any, obs_shape: tuple[int, ...], stack: int, state_stats
     if h != w:
         raise ValueError(f"images must be square, got {h}x{w}")
     if _value(algo.encoder) == "resnet18":
-        return ResNetEncoder(stack * c)
+        return ResNetEncoder(stack * c, imagenet_inputs=algo.encoder_weights is not None)
     return ConvEncoder(stack * c, h, algo.cnn_channels, algo.cnn_kernels, algo.cnn_strides, algo.cnn_paddings,
                        algo.layernorm)
 

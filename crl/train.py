@@ -266,6 +266,17 @@ def check_batch_size(cfg: DictConfig, datamodule) -> None:
                           f"transitions of {datamodule.path}; choose at most {available}")
 
 
+def check_encoder_weights(cfg: DictConfig) -> None:
+    """A bad `algo.encoder_weights` file is one ConfigError before anything is written (the module reads it)."""
+    from crl.networks import read_resnet18_weights
+
+    if cfg.algo.encoder_weights:
+        try:
+            read_resnet18_weights(cfg.algo.encoder_weights)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+
+
 def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     """Run one training job described by a validated config; returns the run folder."""
     import lightning as L
@@ -286,6 +297,7 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     data_path = ensure_dataset(cfg)
     datamodule = GoalDataModule.from_config(data_path, cfg)
     check_batch_size(cfg, datamodule)
+    check_encoder_weights(cfg)
     run_dir = resolve_run_dir(cfg)
     trainer = build_trainer(cfg, run_dir, argv)  # a bad trainer setting fails here, before anything is written
     run_dir = prepare_run_dir(cfg, run_dir)  # after the dataset and trainer are known good: bad input writes nothing

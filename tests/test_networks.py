@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch import nn
 
-from crl.config import load_config
+from crl.config import ConfigError, load_config, to_container
 from crl.networks import ConvEncoder, GaussianActor, RlkitLayerNorm, StateEncoder, build_networks
 
 
@@ -254,3 +254,50 @@ def test_state_statistics_reach_both_encoders_mean_and_std_alike():
     # the actor's encoder sees observation and goal side by side: the statistics repeat
     torch.testing.assert_close(actor.encoder.std, torch.tensor([0.5, 4.0, 0.5, 4.0]))
     torch.testing.assert_close(actor.encoder.mean, torch.tensor([1.0, -2.0, 1.0, -2.0]))
+
+
+def _resnet18_file(path, seed=3):
+    """A file laid out as torchvision's ImageNet ResNet-18 weights (its classifier included); random numbers stand in
+    for ImageNet's, which are not downloaded."""
+    from torchvision.models import resnet18
+
+    torch.manual_seed(seed)
+    reference = resnet18(weights=None)
+    torch.save(reference.state_dict(), path)
+    reference.fc = nn.Identity()
+    return reference.eval()
+
+
+def test_imagenet_weights_from_a_file_start_every_resnet_encoder_on_standardised_inputs(tmp_path):
+    from crl.module import StableCRL
+    from crl.networks import IMAGENET_MEAN, IMAGENET_STD, load_resnet18_weights, read_resnet18_weights
+
+    reference = _resnet18_file(tmp_path / "resnet18-f37072fd.pth")
+    cfg = load_config(["experiment=smoke", "algo.encoder=resnet18",
+                       f"algo.encoder_weights={tmp_path / 'resnet18-f37072fd.pth'}"])
+    m = StableCRL(to_container(cfg), (48, 48, 3), 2, [-1.0] * 2, [1.0] * 2).eval()
+    assert load_resnet18_weights(m, read_resnet18_weights(cfg.algo.encoder_weights)) == 3  # actor, critic, target
+    x = torch.rand(2, 3, 48, 48, generator=torch.Generator().manual_seed(0))
+    standardised = (x - torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)) / torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    with torch.no_grad():
+        expected = reference(standardised)
+        torch.testing.assert_close(m.critic.encoder(x), expected)
+        torch.testing.assert_close(m.target_critic.encoder(x), expected)
+        # the actor's stem sees observation and goal stacked: half of each RGB filter on each, so (x, x) gives x's
+        torch.testing.assert_close(m.actor.encoder(torch.cat([x, x], 1)), expected, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(m.actor.encoder.net.conv1.weight[:, 3:], reference.conv1.weight / 2)
+
+
+def test_a_file_that_is_not_resnet18_weights_is_named_with_what_is_wrong(tmp_path):
+    from crl.networks import read_resnet18_weights
+
+    with pytest.raises(ValueError, match=r"algo.encoder_weights: .*none.pth is not a file"):
+        read_resnet18_weights(tmp_path / "none.pth")
+    torch.save(ConvEncoder(3, 48).state_dict(), tmp_path / "cnn.pth")
+    with pytest.raises(ValueError, match=r"cnn.pth is not a ResNet-18 state_dict \(missing: conv1.weight, bn1.weight"):
+        read_resnet18_weights(tmp_path / "cnn.pth")
+    (tmp_path / "text.pth").write_text("not torch")
+    with pytest.raises(ValueError, match=r"text.pth is not a readable torch file"):
+        read_resnet18_weights(tmp_path / "text.pth")
+    with pytest.raises(ConfigError, match=r"algo.encoder_weights: expected null unless algo.encoder=resnet18"):
+        load_config([f"algo.encoder_weights={tmp_path / 'cnn.pth'}"])

@@ -356,3 +356,22 @@ def test_worker_processes_assemble_the_same_batches_so_a_run_ends_with_the_same_
     a, b = (_params(tmp_path / f"w{w}/checkpoints/last.ckpt") for w in (0, 2))
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+
+
+def test_a_run_starts_its_resnet_encoders_from_a_weights_file_and_its_checkpoint_needs_no_file(smoke_args, tmp_path,
+                                                                                                capsys):
+    from torchvision.models import resnet18
+
+    from crl.policy import load_policy
+
+    weights = tmp_path / "resnet18-f37072fd.pth"
+    torch.save(resnet18(weights=None).state_dict(), weights)
+    args = [*smoke_args, "algo.encoder=resnet18", "trainer.max_steps=2", "eval.num_goals=1",
+            "eval.random_baseline=false"]
+    assert main([*args, f"algo.encoder_weights={tmp_path / 'cnn.pth'}"]) == 2  # no such file: nothing written
+    assert "algo.encoder_weights:" in capsys.readouterr().err and not (tmp_path / "run").exists()
+    assert main([*args, f"algo.encoder_weights={weights}"]) == 0
+    weights.unlink()  # the checkpoint holds the weights: acting on a robot needs no ImageNet file
+    policy = load_policy(tmp_path / "run/checkpoints/last.ckpt", sample=False)
+    obs = np.zeros((1, 48, 48, 3), np.uint8)
+    assert np.isfinite(policy.select_action(obs, obs)).all()
