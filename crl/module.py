@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from crl.augment import maybe_random_crop
-from crl.config import CriticObjective, from_container
+from crl.config import ConfigError, CriticObjective, from_container
 from crl.losses import actor_loss, contrastive_metrics, mc_critic_loss, td_critic_loss, td_importance_weight
 from crl.networks import build_networks, load_resnet18_weights, read_resnet18_weights, to_float_image
 
@@ -86,7 +86,11 @@ class GoalConditionedModule(L.LightningModule):
                      action_low=space["low"], action_high=space["high"], action_stats=datamodule.action_stats,
                      state_stats=datamodule.state_stats)
         if cfg.algo.encoder_weights:  # a fresh module only: a checkpoint carries the weights, not the file
-            load_resnet18_weights(module, read_resnet18_weights(cfg.algo.encoder_weights))
+            try:
+                weights = read_resnet18_weights(cfg.algo.encoder_weights)
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+            load_resnet18_weights(module, weights)
         return module
 
     # ----------------------------------------------------------------------------------------------- randomness

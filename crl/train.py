@@ -266,17 +266,6 @@ def check_batch_size(cfg: DictConfig, datamodule) -> None:
                           f"transitions of {datamodule.path}; choose at most {available}")
 
 
-def check_encoder_weights(cfg: DictConfig) -> None:
-    """A bad `algo.encoder_weights` file is one ConfigError before anything is written (the module reads it)."""
-    from crl.networks import read_resnet18_weights
-
-    if cfg.algo.encoder_weights:
-        try:
-            read_resnet18_weights(cfg.algo.encoder_weights)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
-
-
 def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     """Run one training job described by a validated config; returns the run folder."""
     import lightning as L
@@ -297,16 +286,17 @@ def train(cfg: DictConfig, argv: list[str] | None = None) -> Path:
     data_path = ensure_dataset(cfg)
     datamodule = GoalDataModule.from_config(data_path, cfg)
     check_batch_size(cfg, datamodule)
-    check_encoder_weights(cfg)
     run_dir = resolve_run_dir(cfg)
     trainer = build_trainer(cfg, run_dir, argv)  # a bad trainer setting fails here, before anything is written
+    # built after the trainer (its config records the precision that runs) and before the folder is written: a bad
+    # `algo.encoder_weights` file is a ConfigError that writes nothing
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    module = module_class(cfg.algo.method).for_data(cfg, datamodule)
     run_dir = prepare_run_dir(cfg, run_dir)  # after the dataset and trainer are known good: bad input writes nothing
     device = type(trainer.accelerator).__name__.removesuffix("Accelerator").lower()
     print(f"run folder: {run_dir}\ndevice: {device} x {trainer.num_devices}, precision {trainer.precision}", flush=True)
     if trainer.is_global_zero:
         record_provenance(run_dir, argv, datamodule.dataset)
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
-    module = module_class(cfg.algo.method).for_data(cfg, datamodule)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
     next(cb for cb in trainer.callbacks if isinstance(cb, GoalEvaluation)).finish(trainer, module)
     # the last step need not fall on a validation step: make last.ckpt the final state
