@@ -61,7 +61,7 @@ def test_a_seed_range_plans_those_seeds_and_its_folder_reports_them_with_the_see
         _finished(run, success, success, success, 0.34, [])
     (tmp_path / "ablation" / "suite.json").write_text(json.dumps({"suite": "ablation", "preset": "cpu",
                                                                   "overrides": []}))
-    reported = reported_runs(suite, "cpu", 3, tmp_path, second)
+    reported = reported_runs(suite, "cpu", tmp_path, second)
     assert reported == whole
     aggregate(suite, reported, tmp_path / "ablation")
     md = (tmp_path / "ablation" / "results.md").read_text()
@@ -182,7 +182,7 @@ def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replac
     (tmp_path / "comparison" / "suite.json").write_text(json.dumps({"suite": "comparison", "preset": "cpu",
                                                                     "overrides": []}))
     part = plan(suite, "cpu", 2, tmp_path, tasks=("drawer",), cells=("stable_crl", "gcbc"))
-    reported = reported_runs(suite, "cpu", 2, tmp_path, part)
+    reported = reported_runs(suite, "cpu", tmp_path, part)
     assert reported == whole  # three cells, seeds 0-2
     aggregate(suite, reported, tmp_path / "comparison")
     md = (tmp_path / "comparison" / "results.md").read_text()
@@ -190,7 +190,7 @@ def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replac
     assert ("`python -m crl.bench suite=comparison seeds=3 preset=cpu tasks=drawer cells=stable_crl,gcbc,gciql "
             "out=<dir>` (preset `cpu`: `experiment=default`): 4 of its 9 runs finished") in md
     fresh = plan(suite, "cpu", 2, tmp_path / "new", tasks=("drawer",), cells=("stable_crl", "gcbc"))
-    assert reported_runs(suite, "cpu", 2, tmp_path / "new", fresh) == fresh  # an empty folder: the command's grid
+    assert reported_runs(suite, "cpu", tmp_path / "new", fresh) == fresh  # an empty folder: the command's grid
 
 
 def test_a_part_run_after_the_whole_command_keeps_the_whole_command_in_the_table(tmp_path):
@@ -211,7 +211,7 @@ def test_a_part_run_after_the_whole_command_keeps_the_whole_command_in_the_table
     assert json.loads((folder / "suite.json").read_text())["grids"] == [
         {"tasks": list(tasks), "cells": [c.name for c in suite.cells], "seeds": 3},
         {"tasks": list(tasks), "cells": ["stable_crl", "gcbc"], "seeds": 3}]
-    reported = reported_runs(suite, "cpu", 3, tmp_path, part)
+    reported = reported_runs(suite, "cpu", tmp_path, part)
     assert reported == whole
     aggregate(suite, reported, folder)
     assert ("`python -m crl.bench suite=comparison seeds=3 preset=cpu tasks=drawer,push_block_open_drawer "

@@ -40,16 +40,17 @@ def _recorded_grids(suite: Suite, out: Path) -> list[dict]:
     return [g | {"cells": cells} for g in grids if (cells := [c for c in g["cells"] if c in names])]
 
 
-def reported_runs(suite: Suite, preset: str, seeds: int, out: Path, runs: list[Run]) -> list[Run]:
+def reported_runs(suite: Suite, preset: str, out: Path, runs: list[Run]) -> list[Run]:
     """The grid a suite folder's table reports: the smallest one holding the grids of every command run into the
     folder (recorded in `suite.json`), this command's runs and every run that has finished there. So running part
     of a suite into its folder (`cells=`, `tasks=`, fewer `seeds=`, e.g. to finish the runs a question needs first)
     adds to the table the rest of it wrote rather than replacing it by the part's, under the whole command."""
     finished = {p.parent for p in (out / suite.name).glob("*/*/seed*/eval.json")}
     most = max((int(f.name[4:]) + 1 for f in finished if f.name[4:].isdigit()), default=0)
-    grids = [*_recorded_grids(suite, out), grid_of(runs),
-             grid_of([r for r in plan(suite, preset, max(seeds, most), out) if r.folder in finished])]
-    return plan(suite, preset, max(g["seeds"] for g in grids) or seeds, out,
+    asked = [*_recorded_grids(suite, out), grid_of(runs)]
+    every = plan(suite, preset, max(most, *(g["seeds"] for g in asked)), out)
+    grids = [*asked, grid_of([r for r in every if r.folder in finished])]
+    return plan(suite, preset, max(g["seeds"] for g in grids), out,
                 tuple(dict.fromkeys(t for g in grids for t in g["tasks"])),
                 tuple(dict.fromkeys(c for g in grids for c in g["cells"])))
 
@@ -174,7 +175,7 @@ def report_suite(name: str, out: Path) -> dict:
         raise ConfigError(f"out: {folder} holds no suite.json, so no {name} suite has run into {out}; nothing to "
                           "report")
     setting = json.loads(record.read_text())
-    return aggregate(suite, reported_runs(suite, setting["preset"], 1, out, []), folder)
+    return aggregate(suite, reported_runs(suite, setting["preset"], out, []), folder)
 
 
 def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) -> str:

@@ -198,7 +198,7 @@ def run_suite(name: str, preset: str, seeds: int | range, out: Path, extra: list
     runs = plan(suite, preset, seeds, out, tasks, cells)
     claim_folder(out / suite.name, {"suite": name, "preset": preset, "overrides": list(extra)}, overwrite, log)
     record_grid(out / suite.name, runs)
-    reported = reported_runs(suite, preset, seeds if isinstance(seeds, int) else seeds.stop, out, runs)
+    reported = reported_runs(suite, preset, out, runs)
     randoms = random_runs(runs, extra)
     shared = [*resources_per_job(jobs, extra), *(["eval.random_baseline=false"] if randoms else [])]
     source, keys = shared_trainings(runs, preset, [*extra, *shared], finished_trainings(out, suite))
