@@ -148,21 +148,59 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
 
 
 class ResumableInterrupt:
-    """On Ctrl-C or SIGTERM: save `checkpoints/interrupted.ckpt` and print the command that resumes from it."""
+    """On Ctrl-C or SIGTERM: finish the training step under way, save `checkpoints/interrupted.ckpt` and print the
+    command that resumes from it; the run then exits with 128 + the signal's number. A second Ctrl-C stops at once.
+
+    Lightning stops at a step's end for SIGTERM; Ctrl-C's KeyboardInterrupt would cut a step short, between the
+    actor's and the critic's optimizer steps perhaps, and Lightning counts a step cut short as begun, so the resumed
+    run would validate a step early. The first Ctrl-C therefore takes SIGTERM's path."""
 
     @staticmethod
     def make(ckpt_dir: Path, run_dir: Path, argv: list[str]):
+        import signal
+        import threading
+
         from lightning.pytorch.callbacks import OnExceptionCheckpoint
+        from lightning.pytorch.utilities.exceptions import SIGTERMException
 
         class _Callback(OnExceptionCheckpoint):
+            stopped_by = signal.SIGTERM
+            _replaced = None  # the SIGINT handler ours replaced while training runs
+
+            def on_train_start(self, trainer, pl_module):
+                # Lightning's SIGTERM handler is in place by now. Off the main thread no handler can be set, and
+                # with SIGINT ignored (a background job of a shell without job control) there is nothing to defer.
+                if (threading.current_thread() is threading.main_thread()
+                        and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+                    self._replaced = signal.signal(signal.SIGINT, self._stop_at_step_end)
+
+            def _stop_at_step_end(self, signum, frame):
+                self._restore()  # the next Ctrl-C is a KeyboardInterrupt: stop at once
+                self.stopped_by = signal.SIGINT
+                print("\nCtrl-C: stopping at the end of this step (and of its evaluation, if one is under way); "
+                      "Ctrl-C again to stop at once", file=sys.stderr, flush=True)
+                signal.getsignal(signal.SIGTERM)(signal.SIGTERM, frame)  # Lightning's: stop at the step's end
+
+            def _restore(self):
+                if self._replaced is not None:
+                    signal.signal(signal.SIGINT, self._replaced)
+                    self._replaced = None
+
             def on_exception(self, trainer, pl_module, exception):
-                super().on_exception(trainer, pl_module, exception)
+                self._restore()
+                trainer.save_checkpoint(self.ckpt_path, weights_only=False)  # stated: Lightning warns otherwise
+                if isinstance(exception, SIGTERMException):
+                    exception.code = 128 + self.stopped_by  # main's exit status: 130 after Ctrl-C, 143 after SIGTERM
                 if trainer.is_global_zero:
                     kept = [a for a in argv if not a.startswith(("ckpt_path=", "run_dir="))]
                     command = " ".join(["python -m crl.train", *kept, f"run_dir={run_dir}",
                                         f"ckpt_path={ckpt_dir / 'interrupted.ckpt'}"])
                     print(f"\ninterrupted at step {trainer.global_step}; checkpoint saved. Resume with:\n  {command}",
                           file=sys.stderr, flush=True)
+
+            def teardown(self, trainer, pl_module, stage):
+                self._restore()
+                super().teardown(trainer, pl_module, stage)  # a run that finishes removes its interrupted.ckpt
 
         return _Callback(dirpath=ckpt_dir, filename="interrupted")
 
@@ -354,8 +392,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         train(load_config(argv), argv)
-    except SIGTERMException:
-        return 143  # the checkpoint and the resume command were written by ResumableInterrupt
+    except SIGTERMException as stop:
+        return stop.code or 143  # ResumableInterrupt wrote the checkpoint and the resume command, and set the code
     except (ConfigError, DatasetError, CheckpointError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)  # one line naming the key or file, exit 2
         return 2
