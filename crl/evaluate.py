@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import signal
 import sys
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -141,6 +142,23 @@ def _rollout_in_worker(task_cfg: DictConfig, num_envs: int, policy: Any, goals: 
             env.close()
 
 
+@contextmanager
+def _started_ignoring_ctrl_c():
+    """Processes started inside ignore SIGINT from their first instruction (an ignored signal stays ignored across
+    exec, and Python then installs no KeyboardInterrupt). A terminal's Ctrl-C signals the whole process group: a
+    worker stopped by it would break the pool mid-evaluation, so the parent decides instead. Training finishes the
+    step, this evaluation included; a second Ctrl-C, or crl.evaluate's first, stops the workers."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # off the main thread: no handler can be set, nor need be restored
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def parallel_rollout(policy: Any, task_cfg: DictConfig, goals: list[int], seed: int, record: set[int],
                      workers: int, batch_envs: int) -> EvalResult:
     """`rollout` with the goals split over `workers` processes (spawned: no EGL or torch state is inherited).
@@ -152,9 +170,15 @@ def parallel_rollout(policy: Any, task_cfg: DictConfig, goals: list[int], seed: 
     shares = [share for share in shares if share]
     per_worker = max(1, batch_envs // len(shares))
     with ProcessPoolExecutor(len(shares), mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(_rollout_in_worker, task_cfg, min(per_worker, len(share)), policy, share, seed,
-                               record & set(share)) for share in shares]
-        parts = [f.result() for f in futures]
+        with _started_ignoring_ctrl_c():  # submitting starts the workers
+            futures = [pool.submit(_rollout_in_worker, task_cfg, min(per_worker, len(share)), policy, share, seed,
+                                   record & set(share)) for share in shares]
+        try:
+            parts = [f.result() for f in futures]
+        except BaseException:  # Ctrl-C in the parent, a failed share: the other workers stop now, not when done
+            for process in list(pool._processes.values()):  # public only from Python 3.14 (terminate_workers)
+                process.terminate()
+            raise
     by_goal = {}
     videos: dict[int, np.ndarray] = {}
     for share, part in zip(shares, parts, strict=True):

@@ -177,8 +177,8 @@ class ResumableInterrupt:
             def _stop_at_step_end(self, signum, frame):
                 self._restore()  # the next Ctrl-C is a KeyboardInterrupt: stop at once
                 self.stopped_by = signal.SIGINT
-                print("\nCtrl-C: stopping at the end of this step (and of its evaluation, if one is under way); "
-                      "Ctrl-C again to stop at once", file=sys.stderr, flush=True)
+                print("\nCtrl-C: stopping at the end of this step (its validation and goal evaluation included, if "
+                      "due); Ctrl-C again to stop at once", file=sys.stderr, flush=True)
                 signal.getsignal(signal.SIGTERM)(signal.SIGTERM, frame)  # Lightning's: stop at the step's end
 
             def _restore(self):

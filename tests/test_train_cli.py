@@ -330,6 +330,33 @@ def test_ctrl_c_inside_a_step_stops_at_its_end_and_the_resumed_run_equals_one_ne
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
 
 
+def test_a_terminals_ctrl_c_during_a_goal_evaluation_in_its_workers_stops_the_run_when_the_evaluation_ends(
+        smoke_args, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = [a for a in smoke_args if not a.startswith("logger=")] + [
+        "trainer.max_steps=1000000", "trainer.val_every=2", "eval.every=2", "eval.num_goals=16", "eval.workers=2",
+        "eval.random_baseline=false", "logger=none"]
+    run = subprocess.Popen([sys.executable, "-m", "crl.train", *args], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, start_new_session=True)  # its own process group
+    deadline, workers = time.time() + 300, []
+    while len(workers) < 2 and time.time() < deadline:
+        time.sleep(0.2)  # the step-2 evaluation's two worker processes
+        workers = subprocess.run(["pgrep", "-P", str(run.pid), "-f", "spawn_main"], capture_output=True,
+                                 text=True).stdout.split()
+    assert len(workers) == 2, "no evaluation workers appeared"
+    os.killpg(run.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the workers get it too
+    _, err = run.communicate(timeout=600)
+    assert run.returncode == 128 + signal.SIGINT, err[-2000:]
+    assert "BrokenProcessPool" not in err
+    ckpt = tmp_path / "run" / "checkpoints" / "interrupted.ckpt"
+    assert torch.load(ckpt, weights_only=True)["global_step"] == 2  # the step that evaluated, finished
+
+
 def test_a_run_stopped_during_its_final_evaluation_is_evaluated_when_resumed(smoke_args, tmp_path):
     args = [*smoke_args, "trainer.max_steps=4", "trainer.val_every=2", "eval.num_goals=2", "logger=none"]
     assert main(args) == 0
