@@ -341,16 +341,22 @@ def test_a_terminals_ctrl_c_during_a_goal_evaluation_in_its_workers_stops_the_ru
     args = [a for a in smoke_args if not a.startswith("logger=")] + [
         "trainer.max_steps=1000000", "trainer.val_every=2", "eval.every=2", "eval.num_goals=16", "eval.workers=2",
         "eval.random_baseline=false", "logger=none"]
+    # its own process group, and SIGINT's default disposition whoever started pytest (as in the test above)
     run = subprocess.Popen([sys.executable, "-m", "crl.train", *args], stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, start_new_session=True)  # its own process group
-    deadline, workers = time.time() + 300, []
-    while len(workers) < 2 and time.time() < deadline:
-        time.sleep(0.2)  # the step-2 evaluation's two worker processes
-        workers = subprocess.run(["pgrep", "-P", str(run.pid), "-f", "spawn_main"], capture_output=True,
-                                 text=True).stdout.split()
-    assert len(workers) == 2, "no evaluation workers appeared"
-    os.killpg(run.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the workers get it too
-    _, err = run.communicate(timeout=600)
+                           stderr=subprocess.PIPE, text=True, start_new_session=True,
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline, workers = time.time() + 300, []
+        while len(workers) < 2 and time.time() < deadline:
+            time.sleep(0.2)  # the step-2 evaluation's two worker processes
+            workers = subprocess.run(["pgrep", "-P", str(run.pid), "-f", "spawn_main"], capture_output=True,
+                                     text=True).stdout.split()
+        assert len(workers) == 2, "no evaluation workers appeared"
+        os.killpg(run.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the workers get it too
+        _, err = run.communicate(timeout=300)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)  # a run the signal did not stop must not outlive the test
     assert run.returncode == 128 + signal.SIGINT, err[-2000:]
     assert "BrokenProcessPool" not in err
     ckpt = tmp_path / "run" / "checkpoints" / "interrupted.ckpt"
