@@ -103,6 +103,9 @@ def quiet_lightning() -> None:
     warnings.filterwarnings("ignore", message=r"\.fit\(ckpt_path=\"last\"\) is set, but there is no last checkpoint")
     # the accelerator banners and a product advert: the run prints its own device line
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
+    # "Received SIGTERM: 15", after a Ctrl-C too (ResumableInterrupt takes SIGTERM's path): the run's own lines say
+    # which signal stopped it and where
+    logging.getLogger("lightning.pytorch.trainer.connectors.signal_connector").setLevel(logging.WARNING)
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path) -> list:

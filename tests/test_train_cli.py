@@ -313,6 +313,7 @@ def test_ctrl_c_inside_a_step_stops_at_its_end_and_the_resumed_run_equals_one_ne
                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert stopped.returncode == 128 + signal.SIGINT, stopped.stderr[-2000:]
     assert "stopping at the end of this step" in stopped.stderr
+    assert "SIGTERM" not in stopped.stdout + stopped.stderr  # the path it takes inside is not the user's business
     ckpt = tmp_path / "split" / "checkpoints" / "interrupted.ckpt"
     assert torch.load(ckpt, weights_only=True)["global_step"] == 6  # steps 0-5, step 5 finished
     assert main([*args, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=13", f"ckpt_path={ckpt}"]) == 0
