@@ -149,7 +149,8 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
 
 class ResumableInterrupt:
     """On Ctrl-C or SIGTERM: finish the training step under way, save `checkpoints/interrupted.ckpt` and print the
-    command that resumes from it; the run then exits with 128 + the signal's number. A second Ctrl-C stops at once.
+    command that resumes from it; the run then exits with 128 + the signal's number. A second Ctrl-C stops at once,
+    as a first does in a run of several processes (DDP).
 
     Lightning stops at a step's end for SIGTERM; Ctrl-C's KeyboardInterrupt would cut a step short, between the
     actor's and the critic's optimizer steps perhaps, and Lightning counts a step cut short as begun, so the resumed
@@ -170,7 +171,9 @@ class ResumableInterrupt:
             def on_train_start(self, trainer, pl_module):
                 # Lightning's SIGTERM handler is in place by now. Off the main thread no handler can be set, and
                 # with SIGINT ignored (a background job of a shell without job control) there is nothing to defer.
-                if (threading.current_thread() is threading.main_thread()
+                # Several processes (DDP) keep Lightning's Ctrl-C, which stops them at once: deferred, each rank
+                # would stop at its own step's end, and ranks out of step hang in a collective (docs/reliability.md).
+                if (threading.current_thread() is threading.main_thread() and trainer.world_size == 1
                         and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
                     self._replaced = signal.signal(signal.SIGINT, self._stop_at_step_end)
 
