@@ -149,45 +149,79 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
 
 class ResumableInterrupt:
     """On Ctrl-C or SIGTERM: finish the training step under way, save `checkpoints/interrupted.ckpt` and print the
-    command that resumes from it; the run then exits with 128 + the signal's number. A second Ctrl-C stops at once,
-    as a first does in a run of several processes (DDP).
+    command that resumes from it; the run then exits with 128 + the signal's number. A second Ctrl-C stops at once.
 
-    Lightning stops at a step's end for SIGTERM; Ctrl-C's KeyboardInterrupt would cut a step short, between the
-    actor's and the critic's optimizer steps perhaps, and Lightning counts a step cut short as begun, so the resumed
-    run would validate a step early. The first Ctrl-C therefore takes SIGTERM's path."""
+    A signal is only noted when it arrives; the run acts on it at the next step's end (or validation's end), where
+    the processes of a multi-process run (DDP) first agree whether any of them was signalled. So every rank stops at
+    the same step, however far apart the signal reached them: ranks that stopped on their own, a step apart, would
+    wait in different collectives for ever. Then Lightning's own SIGTERM path stops the run. Ctrl-C's
+    KeyboardInterrupt would instead cut a step short, between the actor's and the critic's optimizer steps perhaps,
+    and Lightning counts a step cut short as begun, so the resumed run would validate a step early."""
 
     @staticmethod
     def make(ckpt_dir: Path, run_dir: Path, argv: list[str]):
         import signal
         import threading
 
+        import torch
         from lightning.pytorch.callbacks import OnExceptionCheckpoint
         from lightning.pytorch.utilities.exceptions import SIGTERMException
 
         class _Callback(OnExceptionCheckpoint):
             stopped_by = signal.SIGTERM
-            _replaced = None  # the SIGINT handler ours replaced while training runs
+            _noted = 0  # the signal this process received and the run has not yet acted on
+            _lightnings = None  # Lightning's SIGTERM handler, which ours replaces while training runs
+            _announce = True
+
+            def __init__(self, *args, **kwargs):
+                super().__init__(*args, **kwargs)
+                self._replaced = {}  # signal -> the handler ours replaced
 
             def on_train_start(self, trainer, pl_module):
-                # Lightning's SIGTERM handler is in place by now. Off the main thread no handler can be set, and
-                # with SIGINT ignored (a background job of a shell without job control) there is nothing to defer.
-                # Several processes (DDP) keep Lightning's Ctrl-C, which stops them at once: deferred, each rank
-                # would stop at its own step's end, and ranks out of step hang in a collective (docs/reliability.md).
-                if (threading.current_thread() is threading.main_thread() and trainer.world_size == 1
-                        and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
-                    self._replaced = signal.signal(signal.SIGINT, self._stop_at_step_end)
+                # Off the main thread no handler can be set; Lightning then keeps its own.
+                self._lightnings = signal.getsignal(signal.SIGTERM)
+                if threading.current_thread() is not threading.main_thread() or not callable(self._lightnings):
+                    self._lightnings = None
+                    return
+                self._announce, self._replaced = trainer.is_global_zero, {}
+                self._replaced[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._note)
+                # With SIGINT ignored (a background job of a shell without job control) there is nothing to defer.
+                if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                    self._replaced[signal.SIGINT] = signal.signal(signal.SIGINT, self._note)
 
-            def _stop_at_step_end(self, signum, frame):
-                self._restore()  # the next Ctrl-C is a KeyboardInterrupt: stop at once
-                self.stopped_by = signal.SIGINT
-                print("\nCtrl-C: stopping at the end of this step (its validation and goal evaluation included, if "
-                      "due); Ctrl-C again to stop at once", file=sys.stderr, flush=True)
-                signal.getsignal(signal.SIGTERM)(signal.SIGTERM, frame)  # Lightning's: stop at the step's end
+            def _note(self, signum, frame):
+                if signum == signal.SIGINT:
+                    self._restore(signal.SIGINT)  # the next Ctrl-C is a KeyboardInterrupt: stop at once
+                    if self._announce:
+                        print("\nCtrl-C: stopping at the end of this step (its validation and goal evaluation "
+                              "included, if due); Ctrl-C again to stop at once", file=sys.stderr, flush=True)
+                self._noted = max(self._noted, signum)
 
-            def _restore(self):
-                if self._replaced is not None:
-                    signal.signal(signal.SIGINT, self._replaced)
-                    self._replaced = None
+            def _agreed_signal(self, trainer, pl_module) -> int:
+                """The signal any process received (SIGTERM over SIGINT), 0 if none; the same answer on every rank."""
+                if trainer.world_size == 1:
+                    return self._noted
+                noted = torch.tensor(self._noted, device=pl_module.device)
+                return int(trainer.strategy.reduce(noted, reduce_op="max"))
+
+            def _stop_if_signalled(self, trainer, pl_module):
+                if self._lightnings is None or trainer.received_sigterm:
+                    return
+                signum = self._agreed_signal(trainer, pl_module)
+                if signum:
+                    self.stopped_by = signal.Signals(signum)
+                    self._lightnings(signal.SIGTERM, None)  # Lightning then stops at this step's end
+
+            def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+                self._stop_if_signalled(trainer, pl_module)
+
+            def on_validation_end(self, trainer, pl_module):
+                self._stop_if_signalled(trainer, pl_module)  # a signal during validation or a goal evaluation
+
+            def _restore(self, *signums):
+                for signum in signums or list(self._replaced):
+                    if signum in self._replaced:
+                        signal.signal(signum, self._replaced.pop(signum))
 
             def on_exception(self, trainer, pl_module, exception):
                 self._restore()
@@ -201,9 +235,8 @@ class ResumableInterrupt:
                     print(f"\ninterrupted at step {trainer.global_step}; checkpoint saved. Resume with:\n  {command}",
                           file=sys.stderr, flush=True)
 
-            def teardown(self, trainer, pl_module, stage):
-                self._restore()
-                super().teardown(trainer, pl_module, stage)  # a run that finishes removes its interrupted.ckpt
+            def on_train_end(self, trainer, pl_module):
+                self._restore()  # before Lightning's teardown puts back the handlers it found, not after
 
         return _Callback(dirpath=ckpt_dir, filename="interrupted")
 

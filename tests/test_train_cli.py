@@ -331,6 +331,55 @@ def test_ctrl_c_inside_a_step_stops_at_its_end_and_the_resumed_run_equals_one_ne
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
 
 
+# Run as a script file (a DDP run starts its other ranks by running it again): crl.train's main with a callback that
+# sends rank 1 SIGINT inside training step 5 and rank 0 inside step 6, each between its actor's and its critic's
+# optimizer steps, as a terminal's Ctrl-C reaching two processes at different moments would.
+_CTRL_C_TO_EACH_RANK_A_STEP_APART = """
+import signal, sys
+import lightning as L
+import crl.train
+
+class CtrlCAStepApart(L.Callback):
+    optimizer_steps = 0
+
+    def on_before_optimizer_step(self, trainer, pl_module, optimizer):
+        self.optimizer_steps += 1
+        step = 5 if trainer.global_rank == 1 else 6
+        if self.optimizer_steps == 2 * step + 2:
+            signal.raise_signal(signal.SIGINT)
+
+build = crl.train.build_trainer
+
+def build_with_ctrl_c(*args, **kwargs):
+    trainer = build(*args, **kwargs)
+    trainer.callbacks.append(CtrlCAStepApart())
+    return trainer
+
+crl.train.build_trainer = build_with_ctrl_c
+sys.exit(crl.train.main(sys.argv[1:]))
+"""
+
+
+def test_ddp_ranks_signalled_a_step_apart_all_stop_at_the_first_ones_step_end(smoke_args, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "ctrl_c_a_step_apart.py"
+    script.write_text(_CTRL_C_TO_EACH_RANK_A_STEP_APART)
+    args = [a for a in smoke_args if not a.startswith("logger=")] + [
+        "data.batch_size=8", "algo.mlp_width=16", "trainer.val_every=4", "eval.num_goals=2", "eval.workers=1",
+        "logger=none", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp",
+        "trainer.max_steps=1000000"]
+    # Ranks that stopped on their own, a step apart, waited in different collectives: this timed out.
+    stopped = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert stopped.returncode == 128 + signal.SIGINT, stopped.stderr[-3000:]
+    assert stopped.stderr.count("interrupted at step 6") == 1  # rank 0 prints it
+    ckpt = tmp_path / "run" / "checkpoints" / "interrupted.ckpt"
+    assert torch.load(ckpt, weights_only=True)["global_step"] == 6  # both stopped after step 5, rank 1's signal
+
+
 def test_a_terminals_ctrl_c_during_a_goal_evaluation_in_its_workers_stops_the_run_when_the_evaluation_ends(
         smoke_args, tmp_path):
     import os
