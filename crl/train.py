@@ -149,7 +149,10 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path | None = None) -> Path:
 
 class ResumableInterrupt:
     """On Ctrl-C or SIGTERM: finish the training step under way, save `checkpoints/interrupted.ckpt` and print the
-    command that resumes from it; the run then exits with 128 + the signal's number. A second Ctrl-C stops at once.
+    command that resumes from it; the run then exits with 128 + the signal's number. A second Ctrl-C stops at once:
+    a one-process run mid-step, still saving `interrupted.ckpt`; a multi-process run by ending every rank where it
+    stands, without a checkpoint (it resumes from `last.ckpt`), since ranks caught in different collectives cannot
+    agree on one.
 
     A signal is only noted when it arrives; the run acts on it at the next step's end (or validation's end), where
     the processes of a multi-process run (DDP) first agree whether any of them was signalled. So every rank stops at
@@ -172,6 +175,7 @@ class ResumableInterrupt:
             _noted = 0  # the signal this process received and the run has not yet acted on
             _lightnings = None  # Lightning's SIGTERM handler, which ours replaces while training runs
             _announce = True
+            _launcher = None  # in a multi-process run, what started the ranks (rank 0's kills the others)
 
             def __init__(self, *args, **kwargs):
                 super().__init__(*args, **kwargs)
@@ -184,6 +188,7 @@ class ResumableInterrupt:
                     self._lightnings = None
                     return
                 self._announce, self._replaced = trainer.is_global_zero, {}
+                self._launcher = trainer.strategy.launcher if trainer.world_size > 1 else None
                 self._replaced[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._note)
                 # With SIGINT ignored (a background job of a shell without job control) there is nothing to defer.
                 if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
@@ -191,11 +196,25 @@ class ResumableInterrupt:
 
             def _note(self, signum, frame):
                 if signum == signal.SIGINT:
-                    self._restore(signal.SIGINT)  # the next Ctrl-C is a KeyboardInterrupt: stop at once
+                    if self._launcher is None:
+                        self._restore(signal.SIGINT)  # the next Ctrl-C is a KeyboardInterrupt: stop at once
+                    else:
+                        signal.signal(signal.SIGINT, self._end_every_rank)  # put back by _restore at the end
                     if self._announce:
+                        again = ("stop at once" if self._launcher is None else
+                                 "end every process at once, without a checkpoint (resume from last.ckpt)")
                         print("\nCtrl-C: stopping at the end of this step (its validation and goal evaluation "
-                              "included, if due); Ctrl-C again to stop at once", file=sys.stderr, flush=True)
+                              f"included, if due); Ctrl-C again to {again}", file=sys.stderr, flush=True)
                 self._noted = max(self._noted, signum)
+
+            def _end_every_rank(self, signum, frame):
+                """A second Ctrl-C in a multi-process run. A KeyboardInterrupt would have each rank save a
+                checkpoint, whose barrier a rank caught in another collective never reaches: the run hung. A
+                process ended by the signal itself ends wherever it is, even blocked in a collective."""
+                if hasattr(self._launcher, "kill"):
+                    self._launcher.kill(signal.SIGKILL)  # the ranks this process started; no-op on the others
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                signal.raise_signal(signal.SIGINT)
 
             def _agreed_signal(self, trainer, pl_module) -> int:
                 """The signal any process received (SIGTERM over SIGINT), 0 if none; the same answer on every rank."""
@@ -224,8 +243,10 @@ class ResumableInterrupt:
                         signal.signal(signum, self._replaced.pop(signum))
 
             def on_exception(self, trainer, pl_module, exception):
-                self._restore()
-                trainer.save_checkpoint(self.ckpt_path, weights_only=False)  # stated: Lightning warns otherwise
+                try:  # a second Ctrl-C during the save is still handled as one
+                    trainer.save_checkpoint(self.ckpt_path, weights_only=False)  # stated: Lightning warns otherwise
+                finally:
+                    self._restore()
                 if isinstance(exception, SIGTERMException):
                     exception.code = 128 + self.stopped_by  # main's exit status: 130 after Ctrl-C, 143 after SIGTERM
                 if trainer.is_global_zero:

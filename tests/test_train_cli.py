@@ -380,6 +380,60 @@ def test_ddp_ranks_signalled_a_step_apart_all_stop_at_the_first_ones_step_end(sm
     assert torch.load(ckpt, weights_only=True)["global_step"] == 6  # both stopped after step 5, rank 1's signal
 
 
+# As above, but Ctrl-C twice to each rank within step 5: on rank 0 before its actor's optimizer step and before its
+# critic's, on rank 1 both before its critic's.
+_CTRL_C_TWICE_TO_EACH_RANK = """
+import signal, sys
+import lightning as L
+import crl.train
+
+class CtrlCTwice(L.Callback):
+    optimizer_steps = 0
+
+    def on_before_optimizer_step(self, trainer, pl_module, optimizer):
+        self.optimizer_steps += 1
+        first, second = (11, 12) if trainer.global_rank == 0 else (12, 12)  # step 5: the actor's, the critic's
+        for at in (first, second):
+            if self.optimizer_steps == at:
+                signal.raise_signal(signal.SIGINT)
+
+build = crl.train.build_trainer
+
+def build_with_ctrl_c(*args, **kwargs):
+    trainer = build(*args, **kwargs)
+    trainer.callbacks.append(CtrlCTwice())
+    return trainer
+
+crl.train.build_trainer = build_with_ctrl_c
+sys.exit(crl.train.main(sys.argv[1:]))
+"""
+
+
+def test_a_second_ctrl_c_to_a_ddp_run_ends_every_rank_at_once_and_it_resumes_from_last_ckpt(smoke_args, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "ctrl_c_twice.py"
+    script.write_text(_CTRL_C_TWICE_TO_EACH_RANK)
+    args = [a for a in smoke_args if not a.startswith("logger=")] + [
+        "data.batch_size=8", "algo.mlp_width=16", "trainer.val_every=4", "eval.num_goals=2", "eval.workers=1",
+        "logger=none", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp",
+        "trainer.max_steps=8"]
+    # A KeyboardInterrupt on each rank had each save interrupted.ckpt mid-step (exit 1); ranks caught in different
+    # collectives then waited for each other for ever.
+    stopped = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert stopped.returncode == -signal.SIGINT, stopped.stderr[-3000:]  # ended by the signal, as a shell reports
+    assert "Ctrl-C again to end every process at once" in stopped.stderr
+    checkpoints = tmp_path / "run" / "checkpoints"
+    assert not (checkpoints / "interrupted.ckpt").exists()
+    assert torch.load(checkpoints / "last.ckpt", weights_only=True)["global_step"] == 4  # the step-4 validation's
+    resumed = subprocess.run([sys.executable, "-m", "crl.train", *args], capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert torch.load(checkpoints / "last.ckpt", weights_only=True)["global_step"] == 8
+
+
 def test_a_terminals_ctrl_c_during_a_goal_evaluation_in_its_workers_stops_the_run_when_the_evaluation_ends(
         smoke_args, tmp_path):
     import os
