@@ -175,7 +175,8 @@ class ResumableInterrupt:
             _noted = 0  # the signal this process received and the run has not yet acted on
             _lightnings = None  # Lightning's SIGTERM handler, which ours replaces while training runs
             _announce = True
-            _launcher = None  # in a multi-process run, what started the ranks (rank 0's kills the others)
+            _one_process = True
+            _launcher = None  # what started the ranks, if anything did (rank 0's kills the others)
 
             def __init__(self, *args, **kwargs):
                 super().__init__(*args, **kwargs)
@@ -188,7 +189,7 @@ class ResumableInterrupt:
                     self._lightnings = None
                     return
                 self._announce, self._replaced = trainer.is_global_zero, {}
-                self._launcher = trainer.strategy.launcher if trainer.world_size > 1 else None
+                self._one_process, self._launcher = trainer.world_size == 1, trainer.strategy.launcher
                 self._replaced[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._note)
                 # With SIGINT ignored (a background job of a shell without job control) there is nothing to defer.
                 if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
@@ -196,12 +197,12 @@ class ResumableInterrupt:
 
             def _note(self, signum, frame):
                 if signum == signal.SIGINT:
-                    if self._launcher is None:
+                    if self._one_process:
                         self._restore(signal.SIGINT)  # the next Ctrl-C is a KeyboardInterrupt: stop at once
                     else:
                         signal.signal(signal.SIGINT, self._end_every_rank)  # put back by _restore at the end
                     if self._announce:
-                        again = ("stop at once" if self._launcher is None else
+                        again = ("stop at once" if self._one_process else
                                  "end every process at once, without a checkpoint (resume from last.ckpt)")
                         print("\nCtrl-C: stopping at the end of this step (its validation and goal evaluation "
                               f"included, if due); Ctrl-C again to {again}", file=sys.stderr, flush=True)
@@ -211,7 +212,7 @@ class ResumableInterrupt:
                 """A second Ctrl-C in a multi-process run. A KeyboardInterrupt would have each rank save a
                 checkpoint, whose barrier a rank caught in another collective never reaches: the run hung. A
                 process ended by the signal itself ends wherever it is, even blocked in a collective."""
-                if hasattr(self._launcher, "kill"):
+                if self._launcher is not None:  # none where a cluster's launcher started the ranks
                     self._launcher.kill(signal.SIGKILL)  # the ranks this process started; no-op on the others
                 signal.signal(signal.SIGINT, signal.SIG_DFL)
                 signal.raise_signal(signal.SIGINT)
