@@ -332,27 +332,28 @@ def test_ctrl_c_inside_a_step_stops_at_its_end_and_the_resumed_run_equals_one_ne
 
 
 # Run as a script file (a DDP run starts its other ranks by running it again): crl.train's main with a callback that
-# sends rank 1 SIGINT inside training step 5 and rank 0 inside step 6, each between its actor's and its critic's
-# optimizer steps, as a terminal's Ctrl-C reaching two processes at different moments would.
-_CTRL_C_TO_EACH_RANK_A_STEP_APART = """
-import signal, sys
+# sends each rank SIGINT just before the optimizer steps named for it in CTRL_C_AT ({rank: [counts]}, the count of
+# optimizer steps so far: step k's actor step is 2k + 1, its critic step 2k + 2), as a terminal's Ctrl-C reaching
+# processes at different moments would.
+_DDP_WITH_CTRL_C = """
+import json, os, signal, sys
 import lightning as L
 import crl.train
 
-class CtrlCAStepApart(L.Callback):
+class CtrlC(L.Callback):
     optimizer_steps = 0
 
     def on_before_optimizer_step(self, trainer, pl_module, optimizer):
         self.optimizer_steps += 1
-        step = 5 if trainer.global_rank == 1 else 6
-        if self.optimizer_steps == 2 * step + 2:
+        at = json.loads(os.environ["CTRL_C_AT"])[str(trainer.global_rank)]
+        for _ in range(at.count(self.optimizer_steps)):
             signal.raise_signal(signal.SIGINT)
 
 build = crl.train.build_trainer
 
 def build_with_ctrl_c(*args, **kwargs):
     trainer = build(*args, **kwargs)
-    trainer.callbacks.append(CtrlCAStepApart())
+    trainer.callbacks.append(CtrlC())
     return trainer
 
 crl.train.build_trainer = build_with_ctrl_c
@@ -360,53 +361,37 @@ sys.exit(crl.train.main(sys.argv[1:]))
 """
 
 
-def test_ddp_ranks_signalled_a_step_apart_all_stop_at_the_first_ones_step_end(smoke_args, tmp_path):
+def _ddp_run_with_ctrl_c(smoke_args, tmp_path, ctrl_c_at: dict, max_steps: int):
+    """A two-process CPU run of the smoke experiment, validating every 4 steps, given Ctrl-C where `ctrl_c_at`
+    says; its completed process and arguments."""
+    import json
+    import os
     import signal
     import subprocess
     import sys
 
-    script = tmp_path / "ctrl_c_a_step_apart.py"
-    script.write_text(_CTRL_C_TO_EACH_RANK_A_STEP_APART)
+    script = tmp_path / "ddp_with_ctrl_c.py"
+    script.write_text(_DDP_WITH_CTRL_C)
     args = [a for a in smoke_args if not a.startswith("logger=")] + [
         "data.batch_size=8", "algo.mlp_width=16", "trainer.val_every=4", "eval.num_goals=2", "eval.workers=1",
         "logger=none", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp",
-        "trainer.max_steps=1000000"]
-    # Ranks that stopped on their own, a step apart, waited in different collectives: this timed out.
+        f"trainer.max_steps={max_steps}"]
+    env = {**os.environ, "CTRL_C_AT": json.dumps(ctrl_c_at)}
     stopped = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600,
-                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                             env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    return stopped, args
+
+
+def test_ddp_ranks_signalled_a_step_apart_all_stop_at_the_first_ones_step_end(smoke_args, tmp_path):
+    import signal
+
+    # rank 1 in step 5 and rank 0 in step 6, each before its critic's optimizer step
+    stopped, _ = _ddp_run_with_ctrl_c(smoke_args, tmp_path, {0: [14], 1: [12]}, max_steps=1000000)
+    # Ranks that stopped on their own, a step apart, waited in different collectives: this timed out.
     assert stopped.returncode == 128 + signal.SIGINT, stopped.stderr[-3000:]
     assert stopped.stderr.count("interrupted at step 6") == 1  # rank 0 prints it
     ckpt = tmp_path / "run" / "checkpoints" / "interrupted.ckpt"
     assert torch.load(ckpt, weights_only=True)["global_step"] == 6  # both stopped after step 5, rank 1's signal
-
-
-# As above, but Ctrl-C twice to each rank within step 5: on rank 0 before its actor's optimizer step and before its
-# critic's, on rank 1 both before its critic's.
-_CTRL_C_TWICE_TO_EACH_RANK = """
-import signal, sys
-import lightning as L
-import crl.train
-
-class CtrlCTwice(L.Callback):
-    optimizer_steps = 0
-
-    def on_before_optimizer_step(self, trainer, pl_module, optimizer):
-        self.optimizer_steps += 1
-        first, second = (11, 12) if trainer.global_rank == 0 else (12, 12)  # step 5: the actor's, the critic's
-        for at in (first, second):
-            if self.optimizer_steps == at:
-                signal.raise_signal(signal.SIGINT)
-
-build = crl.train.build_trainer
-
-def build_with_ctrl_c(*args, **kwargs):
-    trainer = build(*args, **kwargs)
-    trainer.callbacks.append(CtrlCTwice())
-    return trainer
-
-crl.train.build_trainer = build_with_ctrl_c
-sys.exit(crl.train.main(sys.argv[1:]))
-"""
 
 
 def test_a_second_ctrl_c_to_a_ddp_run_ends_every_rank_at_once_and_it_resumes_from_last_ckpt(smoke_args, tmp_path):
@@ -414,16 +399,10 @@ def test_a_second_ctrl_c_to_a_ddp_run_ends_every_rank_at_once_and_it_resumes_fro
     import subprocess
     import sys
 
-    script = tmp_path / "ctrl_c_twice.py"
-    script.write_text(_CTRL_C_TWICE_TO_EACH_RANK)
-    args = [a for a in smoke_args if not a.startswith("logger=")] + [
-        "data.batch_size=8", "algo.mlp_width=16", "trainer.val_every=4", "eval.num_goals=2", "eval.workers=1",
-        "logger=none", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp",
-        "trainer.max_steps=8"]
+    # twice within step 5: on rank 0 before its actor's and before its critic's step, on rank 1 both before its critic's
+    stopped, args = _ddp_run_with_ctrl_c(smoke_args, tmp_path, {0: [11, 12], 1: [12, 12]}, max_steps=8)
     # A KeyboardInterrupt on each rank had each save interrupted.ckpt mid-step (exit 1); ranks caught in different
     # collectives then waited for each other for ever.
-    stopped = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600,
-                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert stopped.returncode == -signal.SIGINT, stopped.stderr[-3000:]  # ended by the signal, as a shell reports
     assert "Ctrl-C again to end every process at once" in stopped.stderr
     checkpoints = tmp_path / "run" / "checkpoints"
