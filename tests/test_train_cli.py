@@ -273,69 +273,11 @@ def test_an_interrupted_run_saves_a_checkpoint_and_the_printed_command_resumes_i
     assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == target
 
 
-# Run as `python -c`: crl.train's main with a callback that sends the run SIGINT from inside training step 5,
-# between its actor's and its critic's optimizer steps, as a Ctrl-C landing mid-step would.
-_CTRL_C_INSIDE_STEP_5 = """
-import signal, sys
-import lightning as L
-import crl.train
-
-class CtrlCInsideStep5(L.Callback):
-    optimizer_steps = 0
-
-    def on_before_optimizer_step(self, trainer, pl_module, optimizer):
-        self.optimizer_steps += 1
-        if self.optimizer_steps == 2 * 5 + 2:  # step 5's second: its first has already moved the actor
-            signal.raise_signal(signal.SIGINT)
-
-build = crl.train.build_trainer
-
-def build_with_ctrl_c(*args, **kwargs):
-    trainer = build(*args, **kwargs)
-    trainer.callbacks.append(CtrlCInsideStep5())
-    return trainer
-
-crl.train.build_trainer = build_with_ctrl_c
-sys.exit(crl.train.main(sys.argv[1:]))
-"""
-
-
-def test_ctrl_c_inside_a_step_stops_at_its_end_and_the_resumed_run_equals_one_never_stopped(smoke_args, tmp_path):
-    import signal
-    import subprocess
-    import sys
-
-    args = [a for a in smoke_args if not a.startswith(("run_dir=", "logger="))] + [
-        "data.batch_size=8", "algo.mlp_width=16", "trainer.val_every=4", "eval.num_goals=2", "eval.workers=1",
-        "logger=none"]
-    stopped = subprocess.run([sys.executable, "-c", _CTRL_C_INSIDE_STEP_5, *args, f"run_dir={tmp_path / 'split'}",
-                              "trainer.max_steps=1000000"], capture_output=True, text=True, timeout=600,
-                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    assert stopped.returncode == 128 + signal.SIGINT, stopped.stderr[-2000:]
-    assert "stopping at the end of this step" in stopped.stderr
-    assert "SIGTERM" not in stopped.stdout + stopped.stderr  # the path it takes inside is not the user's business
-    ckpt = tmp_path / "split" / "checkpoints" / "interrupted.ckpt"
-    assert torch.load(ckpt, weights_only=True)["global_step"] == 6  # steps 0-5, step 5 finished
-    assert main([*args, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=13", f"ckpt_path={ckpt}"]) == 0
-    assert not ckpt.exists()  # a finished run leaves no interrupted.ckpt for a later resume to pick
-    assert main([*args, f"run_dir={tmp_path / 'straight'}", "trainer.max_steps=13"]) == 0
-
-    def validations(run):
-        rows = _rows(tmp_path / run / "metrics.csv")
-        return [(r["step"], r["val/critic/loss"]) for r in rows if r["val/critic/loss"]]
-
-    assert [step for step, _ in validations("straight")] == ["3", "7", "11"]  # every 4 steps
-    assert validations("split") == validations("straight")  # the same steps, the same values
-    a, b = _params(tmp_path / "straight/checkpoints/last.ckpt"), _params(tmp_path / "split/checkpoints/last.ckpt")
-    for key in a:
-        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
-
-
-# Run as a script file (a DDP run starts its other ranks by running it again): crl.train's main with a callback that
-# sends each rank SIGINT just before the optimizer steps named for it in CTRL_C_AT ({rank: [counts]}, the count of
-# optimizer steps so far: step k's actor step is 2k + 1, its critic step 2k + 2), as a terminal's Ctrl-C reaching
-# processes at different moments would.
-_DDP_WITH_CTRL_C = """
+# Run as a script file (a DDP run starts its other ranks by running it again) or with `python -c`: crl.train's main
+# with a callback that sends each rank (rank 0 alone in a one-process run) SIGINT just before the optimizer steps
+# named for it in CTRL_C_AT ({rank: [counts]}, counts of optimizer steps so far: step k's actor step is 2k + 1, its
+# critic step 2k + 2), as a terminal's Ctrl-C reaching processes at different moments would.
+_WITH_CTRL_C = """
 import json, os, signal, sys
 import lightning as L
 import crl.train
@@ -361,17 +303,50 @@ sys.exit(crl.train.main(sys.argv[1:]))
 """
 
 
-def _ddp_run_with_ctrl_c(smoke_args, tmp_path, ctrl_c_at: dict, max_steps: int):
-    """A two-process CPU run of the smoke experiment, validating every 4 steps, given Ctrl-C where `ctrl_c_at`
-    says; its completed process and arguments."""
-    import json
+def test_ctrl_c_inside_a_step_stops_at_its_end_and_the_resumed_run_equals_one_never_stopped(smoke_args, tmp_path):
     import os
     import signal
     import subprocess
     import sys
 
-    script = tmp_path / "ddp_with_ctrl_c.py"
-    script.write_text(_DDP_WITH_CTRL_C)
+    args = [a for a in smoke_args if not a.startswith(("run_dir=", "logger="))] + [
+        "data.batch_size=8", "algo.mlp_width=16", "trainer.val_every=4", "eval.num_goals=2", "eval.workers=1",
+        "logger=none"]
+    # in step 5, before its critic's optimizer step: the actor's has already moved the actor
+    env = {**os.environ, "CTRL_C_AT": json.dumps({0: [12]})}
+    stopped = subprocess.run([sys.executable, "-c", _WITH_CTRL_C, *args, f"run_dir={tmp_path / 'split'}",
+                              "trainer.max_steps=1000000"], capture_output=True, text=True, timeout=600, env=env,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert stopped.returncode == 128 + signal.SIGINT, stopped.stderr[-2000:]
+    assert "stopping at the end of this step" in stopped.stderr
+    assert "SIGTERM" not in stopped.stdout + stopped.stderr  # the path it takes inside is not the user's business
+    ckpt = tmp_path / "split" / "checkpoints" / "interrupted.ckpt"
+    assert torch.load(ckpt, weights_only=True)["global_step"] == 6  # steps 0-5, step 5 finished
+    assert main([*args, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=13", f"ckpt_path={ckpt}"]) == 0
+    assert not ckpt.exists()  # a finished run leaves no interrupted.ckpt for a later resume to pick
+    assert main([*args, f"run_dir={tmp_path / 'straight'}", "trainer.max_steps=13"]) == 0
+
+    def validations(run):
+        rows = _rows(tmp_path / run / "metrics.csv")
+        return [(r["step"], r["val/critic/loss"]) for r in rows if r["val/critic/loss"]]
+
+    assert [step for step, _ in validations("straight")] == ["3", "7", "11"]  # every 4 steps
+    assert validations("split") == validations("straight")  # the same steps, the same values
+    a, b = _params(tmp_path / "straight/checkpoints/last.ckpt"), _params(tmp_path / "split/checkpoints/last.ckpt")
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+
+
+def _ddp_run_with_ctrl_c(smoke_args, tmp_path, ctrl_c_at: dict, max_steps: int):
+    """A two-process CPU run of the smoke experiment, validating every 4 steps, given Ctrl-C where `ctrl_c_at`
+    says; its completed process and arguments."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "with_ctrl_c.py"
+    script.write_text(_WITH_CTRL_C)
     args = [a for a in smoke_args if not a.startswith("logger=")] + [
         "data.batch_size=8", "algo.mlp_width=16", "trainer.val_every=4", "eval.num_goals=2", "eval.workers=1",
         "logger=none", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp",
