@@ -4,6 +4,7 @@ does, and report how each run ended: its exit status, the seconds from the signa
 
     python tools/ddp_signals.py SIGINT --tries 8
     python tools/ddp_signals.py SIGINT --twice 0.3 --tries 8     # Ctrl-C, and again 0.3 s later
+    python tools/ddp_signals.py SIGINT --main-only --tries 5     # `kill -INT <main pid>`: rank 0 alone
 
 Each run is `crl.train experiment=smoke` on two gloo processes in its own temporary folder, signalled once its
 `metrics.csv` has three rows (docs/reliability.md)."""
@@ -33,7 +34,7 @@ def _group_alive(run: subprocess.Popen) -> bool:
         return False
 
 
-def one_run(signum: int, twice: float | None, wait_s: float, work: Path) -> dict:
+def one_run(signum: int, twice: float | None, wait_s: float, work: Path, main_only: bool = False) -> dict:
     run_dir = Path(tempfile.mkdtemp(prefix="run-", dir=work))
     with open(run_dir / "log.txt", "w") as log:
         # its own process group, with SIGINT's default disposition whoever started this script
@@ -46,12 +47,13 @@ def one_run(signum: int, twice: float | None, wait_s: float, work: Path) -> dict
         if metrics and len(metrics[0].read_text().splitlines()) >= 4:
             break
         time.sleep(0.5)
+    send = run.send_signal if main_only else (lambda signum: os.killpg(run.pid, signum))
     time.sleep(wait_s)
-    os.killpg(run.pid, signum)
+    send(signum)
     sent = time.time()
     if twice is not None:
         time.sleep(twice)
-        os.killpg(run.pid, signum)
+        send(signum)
     while _group_alive(run) and time.time() - sent < HANG_AFTER_S:
         time.sleep(0.1)
     hung = _group_alive(run)
@@ -72,17 +74,20 @@ def main(argv=None) -> int:
     parser.add_argument("--tries", type=int, default=8)
     parser.add_argument("--twice", type=float, default=None, metavar="S",
                         help="send the signal again S seconds after the first")
+    parser.add_argument("--main-only", action="store_true",
+                        help="signal the main process (rank 0) alone, not every process of the run")
     args = parser.parse_args(argv)
     signum = getattr(signal, args.signal)
     outcomes = []
     with tempfile.TemporaryDirectory(prefix="ddp-signals-") as work:
         for i in range(args.tries):
             # the signal lands at different points of a step from one try to the next
-            outcome = one_run(signum, args.twice, wait_s=(i % 3) * 0.37, work=Path(work))
+            outcome = one_run(signum, args.twice, wait_s=(i % 3) * 0.37, work=Path(work), main_only=args.main_only)
             print(f"try {i}: {outcome}", flush=True)
             outcomes.append(outcome)
     hangs = sum(o["outcome"] == "hang" for o in outcomes)
-    print(f"{args.signal}{'' if args.twice is None else f' twice, {args.twice} s apart'}: {args.tries} tries, "
+    print(f"{args.signal}{' to rank 0 alone' if args.main_only else ''}"
+          f"{'' if args.twice is None else f' twice, {args.twice} s apart'}: {args.tries} tries, "
           f"{hangs} hangs; exit statuses {[o['status'] for o in outcomes]}; "
           f"interrupted.ckpt steps {[o['interrupted_step'] for o in outcomes]}")
     return 1 if hangs else 0
