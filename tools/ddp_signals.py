@@ -56,7 +56,7 @@ def one_run(signum: int, twice: float | None, wait_s: float, work: Path, main_on
         send(signum)
     while _group_alive(run) and time.time() - sent < HANG_AFTER_S:
         time.sleep(0.1)
-    hung = _group_alive(run)
+    ended, hung = time.time(), _group_alive(run)
     if hung:  # what was left, and where it was
         print(subprocess.run(["ps", "-o", "pid,ppid,stat,wchan:20,args", "-g", str(run.pid)], capture_output=True,
                              text=True).stdout, (run_dir / "log.txt").read_text()[-3000:], sep="\n", flush=True)
@@ -64,7 +64,7 @@ def one_run(signum: int, twice: float | None, wait_s: float, work: Path, main_on
     status = run.wait()
     interrupted = list(run_dir.rglob("interrupted.ckpt"))
     step = torch.load(interrupted[0], map_location="cpu", weights_only=True)["global_step"] if interrupted else None
-    return {"outcome": "hang" if hung else "exit", "status": status, "seconds": round(time.time() - sent, 1),
+    return {"outcome": "hang" if hung else "exit", "status": status, "seconds": round(ended - sent, 1),
             "interrupted_step": step}
 
 
