@@ -82,8 +82,8 @@ def test_pixel_only_cells_are_left_out_of_the_state_preset_and_cells_can_be_chos
 
 
 def test_every_sweep_value_is_a_config_override_of_its_cell():
-    for name, key, values in (("batch_size", "data.batch_size", [64, 128, 256, 512, 1024, 2048]),
-                              ("repr_dim", "algo.repr_dim", [4, 8, 16, 32, 64]),
+    for name, key, values in (("batch_size", "data.batch_size", [256, 512, 1024, 2048, 4096]),
+                              ("repr_dim", "algo.repr_dim", [4, 16, 128, 512]),
                               ("init_range", "algo.critic_final_init", [1e-16, 1e-12, 1e-8, 1e-4]),
                               ("dataset_size", "data.fraction", [0.1, 0.25, 0.5, 1.0])):
         cells = SUITES[name].cells
@@ -293,6 +293,36 @@ def test_the_comparison_table_ends_with_the_papers_claims(tmp_path):
             "0.10 against gciql 0.30: behind on 1 seed (no spread measured) |") in md
     assert "| push_block_close_drawer | worse than GCBC (Fig. 3) | not measured |" in md
     assert "| drawer |" not in md.split("## Against the paper")[1]  # only the tasks that ran
+
+
+def test_every_claim_names_one_of_its_suites_tasks_and_cells():
+    for suite in SUITES.values():
+        names = {c.name for c in suite.cells}
+        for claim in suite.claims:
+            assert claim.task in suite.tasks, (suite.name, claim)
+            assert claim.cell in names and claim.against in names | {None}, (suite.name, claim)
+    assert all(SUITES[name].claims for name in ("batch_size", "repr_dim", "init_range", "dataset_size"))
+
+
+def test_a_sweeps_claims_are_about_its_named_value_and_close_its_table(tmp_path):
+    suite = SUITES["init_range"]
+    runs = plan(suite, "state", 2, tmp_path)
+    successes = {"critic_final_init=1e-16": (0.5, 0.6), "critic_final_init=1e-12": (0.8, 0.7),
+                 "critic_final_init=1e-08": (0.8, 0.8), "critic_final_init=0.0001": (0.3, 0.4)}
+    for run in runs:
+        success = successes[run.cell.name][run.seed]
+        _finished(run, success, success, success, 0.3, [0.7])
+    aggregate(suite, runs, tmp_path / "init_range")
+    claims = (tmp_path / "init_range" / "results.md").read_text().split("## Against the paper")[1]
+    # 1e-12: 0.75 ± 0.07 over its two seeds; 1e-4: 0.35 ± 0.07, a gap of 0.40 beyond the spread
+    assert ("| drawer | r = 1e-12 beats the standard 1e-4 by 45% (App. cold-init ablation) | critic_final_init=1e-12 "
+            "0.75 ± 0.07 against critic_final_init=0.0001 0.35 ± 0.07: reproduced (ahead beyond the seed spread)"
+            ) in claims
+    # 1e-8: 0.80 ± 0.00, 0.05 ahead of 1e-12, within 1e-12's spread: "level or ahead" holds
+    assert ("critic_final_init=1e-12 0.75 ± 0.07 against critic_final_init=1e-08 0.80 ± 0.00: within the seed "
+            "spread: reproduced") in claims
+    assert "against critic_final_init=1e-16 0.55 ± 0.07: reproduced (ahead beyond the seed spread)" in claims
+    assert "stable_crl" not in claims
 
 
 def test_the_provenance_names_every_task_that_borrowed_one_tasks_weights_in_one_clause(tmp_path):

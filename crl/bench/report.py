@@ -223,17 +223,14 @@ def _and(words: list[str]) -> str:
     return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
 
 
-REFERENCE = "stable_crl"  # the cell every claim is about
-
-
 def check_claim(claim: Claim, table: list[dict]) -> str:
     """What the measured table says of one claim: the reference's success against the other cell's (or the best
     other's), and whether the gap is beyond the seed spread (the larger of the two standard deviations), with
     Welch's p beside it (`welch_p`). With one seed there is no spread, and the verdict says so rather than calling
     a difference real."""
     mine = {t["cell"]: t for t in table if t["task"] == claim.task}
-    ref = mine.get(REFERENCE)
-    others = [t for name, t in mine.items() if name != REFERENCE and (claim.against in (None, name))]
+    ref = mine.get(claim.cell)
+    others = [t for name, t in mine.items() if name != claim.cell and (claim.against in (None, name))]
     if ref is None or not others:
         return "not measured"
     other = max(others, key=lambda t: t["mean"])
@@ -248,7 +245,7 @@ def check_claim(claim: Claim, table: list[dict]) -> str:
         kept = side == claim.expected or (claim.expected, side) == ("not behind", "ahead")
         verdict = ("reproduced" if kept else "contradicted") + f" ({side} beyond the seed spread)"
     p = welch_p(ref, other)
-    return (f"{REFERENCE} {_success_text(ref)} against {other['cell']} {_success_text(other)}: {verdict}"
+    return (f"{claim.cell} {_success_text(ref)} against {other['cell']} {_success_text(other)}: {verdict}"
             + (f"; Welch's t-test over seeds p = {p:.2f}" if p is not None else ""))
 
 

@@ -46,15 +46,19 @@ class Suite:
     claims: tuple[Claim, ...] = ()  # what the paper states of this suite's cells, checked by `check_claim`
 
 
+REFERENCE = "stable_crl"  # the cell a comparison's or an ablation's claims are about
+
+
 @dataclass(frozen=True)
 class Claim:
-    """One statement of the paper that a suite's table can check: on `task`, the reference cell (stable CRL) is
-    `expected` ("ahead", "behind" or "not behind": level or ahead) against `against` (a cell; None: the best of
-    the others)."""
+    """One statement of the paper that a suite's table can check: on `task`, the cell `cell` (stable CRL unless a
+    sweep names one of its values) is `expected` ("ahead", "behind" or "not behind": level or ahead) against
+    `against` (a cell; None: the best of the others)."""
     task: str
     statement: str
     expected: str
     against: str | None = None
+    cell: str = REFERENCE
 
 
 def _sweep(key: str, values, fmt=str) -> tuple[Cell, ...]:
@@ -91,14 +95,34 @@ SUITES = {
                 Claim("drawer", "cold init Unif[-1e-12, 1e-12] beats Unif[-1e-4, 1e-4], 82% vs 33% (D4)", "ahead",
                       "init=1e-4"),
                 Claim("drawer", "random-crop augmentation is critical (D5)", "ahead", "no_augmentation"))),
-    "batch_size": Suite("batch_size", ("drawer",), _sweep("data.batch_size", (64, 128, 256, 512, 1024, 2048)),
-                        "sweep", "batch size", "the appendix's batch-size sweep"),
-    "repr_dim": Suite("repr_dim", ("drawer",), _sweep("algo.repr_dim", (4, 8, 16, 32, 64)), "sweep",
-                      "representation dimension", "the appendix's representation-dimension sweep"),
-    "init_range": Suite("init_range", ("drawer",), _sweep("algo.critic_final_init", (1e-16, 1e-12, 1e-8, 1e-4)),
-                        "sweep", "cold-init range r (final layers ~ Unif[-r, r])", "the appendix's init sweep"),
-    "dataset_size": Suite("dataset_size", ("drawer",), _sweep("data.fraction", (0.1, 0.25, 0.5, 1.0)), "sweep",
-                          "fraction of training episodes", "success and held-out binary accuracy against data size"),
+    # The appendix's sweeps, over the values it reports (plus the CPU presets' batch 256 and a 4-dim
+    # representation below its 16), each with what the appendix says of them.
+    "batch_size": Suite(
+        "batch_size", ("drawer",), _sweep("data.batch_size", (256, 512, 1024, 2048, 4096)), "sweep", "batch size",
+        "the appendix's batch-size sweep",
+        claims=(Claim("drawer", "a larger batch is better, 512 to 2048 (App. batch-size ablation)", "ahead",
+                      "batch_size=512", cell="batch_size=2048"),
+                Claim("drawer", "the gain stops past a threshold: 4096 is no better than 2048", "not behind",
+                      "batch_size=4096", cell="batch_size=2048"))),
+    "repr_dim": Suite(
+        "repr_dim", ("drawer",), _sweep("algo.repr_dim", (4, 16, 128, 512)), "sweep", "representation dimension",
+        "the appendix's representation-dimension sweep",
+        claims=tuple(Claim("drawer", f"16 dimensions do considerably better than {dim} (App. repr.-dim ablation)",
+                           "ahead", f"repr_dim={dim}", cell="repr_dim=16") for dim in (128, 512))),
+    "init_range": Suite(
+        "init_range", ("drawer",), _sweep("algo.critic_final_init", (1e-16, 1e-12, 1e-8, 1e-4)), "sweep",
+        "cold-init range r (final layers ~ Unif[-r, r])", "the appendix's init sweep",
+        claims=(Claim("drawer", "r = 1e-12 beats the standard 1e-4 by 45% (App. cold-init ablation)", "ahead",
+                      "critic_final_init=0.0001", cell="critic_final_init=1e-12"),
+                Claim("drawer", "1e-8 is only slightly worse than 1e-12 (Sec. 4.2)", "not behind",
+                      "critic_final_init=1e-08", cell="critic_final_init=1e-12"),
+                Claim("drawer", "1e-16 is worse than 1e-12, 71.3% vs 83.2%: too cold collapses the representations",
+                      "ahead", "critic_final_init=1e-16", cell="critic_final_init=1e-12"))),
+    "dataset_size": Suite(
+        "dataset_size", ("drawer",), _sweep("data.fraction", (0.1, 0.25, 0.5, 1.0)), "sweep",
+        "fraction of training episodes", "success and held-out binary accuracy against data size",
+        claims=(Claim("drawer", "ten times the data lifts success 31% to 84% (100K to 1M transitions, "
+                      "the dataset-size experiment)", "ahead", "fraction=0.1", cell="fraction=1.0"),)),
 }
 
 
