@@ -134,6 +134,7 @@ def _sweep(suite, table: list[dict], folder: Path) -> Path:
             twin = ax.twinx()
             twin.plot(*zip(*accuracy, strict=True), color="tab:red", marker="s", ls="--",
                       label=f"{task}: held-out binary accuracy")
+            twin.set_ylim(0, 1.02)  # success's scale: an auto-scaled axis makes a 0.01 wobble look like a trend
             twin.set_ylabel("held-out binary accuracy", color="tab:red")
             twin.legend(fontsize=6, loc="lower right")
     xs = [t["x"] for t in table]
