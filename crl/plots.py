@@ -124,11 +124,24 @@ def _bars(suite, table: list[dict], folder: Path) -> Path:
 
 
 def _sweep(suite, table: list[dict], folder: Path) -> Path:
+    fig = sweep_figure(suite, table)
+    out = folder / f"{suite.name}.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def sweep_figure(suite, table: list[dict]):
+    """Success against the swept value with seed error bars and random's level; for `dataset_size` the held-out
+    binary accuracy on a second axis, as the paper's appendix plots it."""
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for task in dict.fromkeys(t["task"] for t in table):
         mine = sorted((t for t in table if t["task"] == task), key=lambda t: t["x"])
-        ax.errorbar([t["x"] for t in mine], [t["mean"] for t in mine], yerr=seed_error_bars(mine), marker="o",
-                    capsize=3, label=f"{task}: success")
+        line, *_ = ax.errorbar([t["x"] for t in mine], [t["mean"] for t in mine], yerr=seed_error_bars(mine),
+                               marker="o", capsize=3, label=f"{task}: success")
+        randoms = [t["random"] for t in mine if t["random"] is not None]
+        if randoms:  # as the bars have it: the level every swept value must clear to show the critic helping
+            ax.axhline(randoms[0], color=line.get_color(), ls=":", lw=1.2, label=f"{task}: random policy")
         accuracy = [(t["x"], t["binary_accuracy"]) for t in mine if t["binary_accuracy"] is not None]
         if accuracy and suite.name == "dataset_size":
             twin = ax.twinx()
@@ -146,10 +159,7 @@ def _sweep(suite, table: list[dict], folder: Path) -> Path:
     ax.set_title(f"{suite.name}\n{suite.description}", fontsize=8)
     ax.legend(fontsize=6, loc="upper left")
     fig.tight_layout()
-    out = folder / f"{suite.name}.png"
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return fig
 
 
 def _mean_curve(curves: list[list[tuple[float, float]]]) -> list[tuple[float, float]]:

@@ -85,3 +85,18 @@ def test_a_bar_on_one_seed_has_no_error_bar_rather_than_a_zero_one():
 
     bars = seed_error_bars([{"std": 0.15, "n": 3}, {"std": 0.0, "n": 1}, {"std": 0.0, "n": 2}])
     assert bars[0] == 0.15 and math.isnan(bars[1]) and bars[2] == 0.0  # two equal seeds: a real zero spread
+
+
+def test_a_sweep_shows_random_as_a_line_and_dataset_sizes_accuracy_on_successs_0_1_scale():
+    from crl.bench.suites import SUITES
+    from crl.plots import sweep_figure
+
+    table = [{"task": "drawer", "x": x, "mean": m, "std": 0.1, "n": 2, "random": 0.34, "binary_accuracy": a}
+             for x, m, a in ((0.1, 0.26, 0.780), (0.5, 0.66, 0.772), (1.0, 0.78, 0.767))]
+    fig = sweep_figure(SUITES["dataset_size"], table)
+    success, accuracy = fig.axes
+    lines = {line.get_label(): line for line in success.lines}
+    assert list(lines["drawer: random policy"].get_ydata()) == [0.34, 0.34]
+    assert accuracy.get_ylim() == success.get_ylim() == (0, 1.02)  # auto-scaled, 0.767-0.780 would look like a fall
+    assert list(accuracy.lines[0].get_ydata()) == [0.780, 0.772, 0.767]
+    plt.close(fig)
