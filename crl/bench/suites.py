@@ -61,8 +61,16 @@ class Claim:
     cell: str = REFERENCE
 
 
-def _sweep(key: str, values, fmt=str) -> tuple[Cell, ...]:
-    return tuple(Cell(f"{key.split('.')[-1]}={fmt(v)}", (f"{key}={v}",), x=float(v)) for v in values)
+def _swept(key: str, value) -> str:
+    """The name of a sweep's cell that sets `key` to `value`: "critic_final_init=1e-12"."""
+    return f"{key.split('.')[-1]}={value}"
+
+
+def _sweep(key: str, values) -> tuple[Cell, ...]:
+    return tuple(Cell(_swept(key, v), (f"{key}={v}",), x=float(v)) for v in values)
+
+
+BATCH, REPR_DIM, INIT, FRACTION = "data.batch_size", "algo.repr_dim", "algo.critic_final_init", "data.fraction"
 
 
 SUITES = {
@@ -98,31 +106,31 @@ SUITES = {
     # The appendix's sweeps, over the values it reports (plus the CPU presets' batch 256 and a 4-dim
     # representation below its 16), each with what the appendix says of them.
     "batch_size": Suite(
-        "batch_size", ("drawer",), _sweep("data.batch_size", (256, 512, 1024, 2048, 4096)), "sweep", "batch size",
+        "batch_size", ("drawer",), _sweep(BATCH, (256, 512, 1024, 2048, 4096)), "sweep", "batch size",
         "the appendix's batch-size sweep",
         claims=(Claim("drawer", "a larger batch is better, 512 to 2048 (App. batch-size ablation)", "ahead",
-                      "batch_size=512", cell="batch_size=2048"),
+                      _swept(BATCH, 512), cell=_swept(BATCH, 2048)),
                 Claim("drawer", "the gain stops past a threshold: 4096 is no better than 2048", "not behind",
-                      "batch_size=4096", cell="batch_size=2048"))),
+                      _swept(BATCH, 4096), cell=_swept(BATCH, 2048)))),
     "repr_dim": Suite(
-        "repr_dim", ("drawer",), _sweep("algo.repr_dim", (4, 16, 128, 512)), "sweep", "representation dimension",
+        "repr_dim", ("drawer",), _sweep(REPR_DIM, (4, 16, 128, 512)), "sweep", "representation dimension",
         "the appendix's representation-dimension sweep",
         claims=tuple(Claim("drawer", f"16 dimensions do considerably better than {dim} (App. repr.-dim ablation)",
-                           "ahead", f"repr_dim={dim}", cell="repr_dim=16") for dim in (128, 512))),
+                           "ahead", _swept(REPR_DIM, dim), cell=_swept(REPR_DIM, 16)) for dim in (128, 512))),
     "init_range": Suite(
-        "init_range", ("drawer",), _sweep("algo.critic_final_init", (1e-16, 1e-12, 1e-8, 1e-4)), "sweep",
+        "init_range", ("drawer",), _sweep(INIT, (1e-16, 1e-12, 1e-8, 1e-4)), "sweep",
         "cold-init range r (final layers ~ Unif[-r, r])", "the appendix's init sweep",
         claims=(Claim("drawer", "r = 1e-12 beats the standard 1e-4 by 45% (App. cold-init ablation)", "ahead",
-                      "critic_final_init=0.0001", cell="critic_final_init=1e-12"),
+                      _swept(INIT, 1e-4), cell=_swept(INIT, 1e-12)),
                 Claim("drawer", "1e-8 is only slightly worse than 1e-12 (Sec. 4.2)", "not behind",
-                      "critic_final_init=1e-08", cell="critic_final_init=1e-12"),
+                      _swept(INIT, 1e-8), cell=_swept(INIT, 1e-12)),
                 Claim("drawer", "1e-16 is worse than 1e-12, 71.3% vs 83.2%: too cold collapses the representations",
-                      "ahead", "critic_final_init=1e-16", cell="critic_final_init=1e-12"))),
+                      "ahead", _swept(INIT, 1e-16), cell=_swept(INIT, 1e-12)))),
     "dataset_size": Suite(
-        "dataset_size", ("drawer",), _sweep("data.fraction", (0.1, 0.25, 0.5, 1.0)), "sweep",
+        "dataset_size", ("drawer",), _sweep(FRACTION, (0.1, 0.25, 0.5, 1.0)), "sweep",
         "fraction of training episodes", "success and held-out binary accuracy against data size",
         claims=(Claim("drawer", "ten times the data lifts success 31% to 84% (100K to 1M transitions, "
-                      "the dataset-size experiment)", "ahead", "fraction=0.1", cell="fraction=1.0"),)),
+                      "the dataset-size experiment)", "ahead", _swept(FRACTION, 0.1), cell=_swept(FRACTION, 1.0)),)),
 }
 
 
