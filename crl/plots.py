@@ -132,8 +132,8 @@ def _sweep(suite, table: list[dict], folder: Path) -> Path:
 
 
 def sweep_figure(suite, table: list[dict]):
-    """Success against the swept value with seed error bars and random's level; for `dataset_size` the held-out
-    binary accuracy on a second axis, as the paper's appendix plots it."""
+    """Success against the swept value with seed error bars and random's level; with `suite.accuracy_axis`
+    (`dataset_size`) the held-out binary accuracy on a second axis, as the paper's appendix plots it."""
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for task in dict.fromkeys(t["task"] for t in table):
         mine = sorted((t for t in table if t["task"] == task), key=lambda t: t["x"])
@@ -143,7 +143,7 @@ def sweep_figure(suite, table: list[dict]):
         if randoms:  # as the bars have it: the level every swept value must clear to show the critic helping
             ax.axhline(randoms[0], color=line.get_color(), ls=":", lw=1.2, label=f"{task}: random policy")
         accuracy = [(t["x"], t["binary_accuracy"]) for t in mine if t["binary_accuracy"] is not None]
-        if accuracy and suite.name == "dataset_size":
+        if accuracy and suite.accuracy_axis:
             twin = ax.twinx()
             twin.plot(*zip(*accuracy, strict=True), color="tab:red", marker="s", ls="--",
                       label=f"{task}: held-out binary accuracy")

@@ -44,6 +44,7 @@ class Suite:
     x_label: str = ""
     description: str = ""
     claims: tuple[Claim, ...] = ()  # what the paper states of this suite's cells, checked by `check_claim`
+    accuracy_axis: bool = False  # a sweep's figure adds held-out binary accuracy on a second axis
 
 
 REFERENCE = "stable_crl"  # the cell a comparison's or an ablation's claims are about
@@ -130,7 +131,8 @@ SUITES = {
         "dataset_size", ("drawer",), _sweep(FRACTION, (0.1, 0.25, 0.5, 1.0)), "sweep",
         "fraction of training episodes", "success and held-out binary accuracy against data size",
         claims=(Claim("drawer", "ten times the data lifts success 31% to 84% (100K to 1M transitions, "
-                      "the dataset-size experiment)", "ahead", _swept(FRACTION, 0.1), cell=_swept(FRACTION, 1.0)),)),
+                      "the dataset-size experiment)", "ahead", _swept(FRACTION, 0.1), cell=_swept(FRACTION, 1.0)),),
+        accuracy_axis=True),
 }
 
 
