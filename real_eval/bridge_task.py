@@ -24,7 +24,7 @@ import tasks  # noqa: F401  (EGL before mujoco)
 from crl.tasks import goal_index, observation_kind
 from real_eval.convert import ACTION_HIGH, ACTION_LOW, convert
 from real_eval.synth import synth
-from tasks.spaces import goal_observation_space
+from tasks.spaces import goal_observation, goal_observation_space
 from tasks.tabletop import specs
 from tasks.tabletop.primitives import random_arm
 from tasks.tabletop.scene import TASK_WORKSPACE, Scene, SceneState
@@ -106,10 +106,8 @@ class BridgeSimEnv(gym.Env):
         return bool(distance < self.options["ee_threshold"])
 
     def _observation(self) -> dict[str, np.ndarray]:
-        obs = {"state": self.scene.arm.full_state().astype(np.float32), "goal_state": self.goal_state}
-        if self.obs_mode == "image":
-            obs |= {"image": self.scene.render(), "goal_image": self.goal_image.copy()}  # a fresh array each step
-        return obs
+        return goal_observation(self.obs_mode, self.scene.arm.full_state().astype(np.float32), self.goal_state,
+                                self.scene.render, self.goal_image)
 
     def render(self) -> np.ndarray:
         return self.scene.render()

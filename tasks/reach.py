@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from crl.tasks import collection_key, goal_index, observation_kind
 from tasks.collect import collect_dataset, episode_sizes
 from tasks.rendering import offscreen_renderer
-from tasks.spaces import goal_observation_space
+from tasks.spaces import goal_observation, goal_observation_space
 
 # Raise whenever the scene, the scripted policy or rendering change what is collected (part of the cache key).
 COLLECTION_VERSION = 1
@@ -130,10 +130,8 @@ class ReachEnv(gym.Env):
         return self.renderer.render().copy()
 
     def _observation(self) -> dict[str, np.ndarray]:
-        obs = {"state": self._state(), "goal_state": np.array([*self._goal_xy, 0, 0], np.float32)}
-        if self.obs_mode == "image":
-            obs |= {"image": self.render(), "goal_image": self._goal_image.copy()}  # a fresh array each step
-        return obs
+        goal_state = np.array([*self._goal_xy, 0, 0], np.float32)
+        return goal_observation(self.obs_mode, self._state(), goal_state, self.render, self._goal_image)
 
     # ------------------------------------------------------------------------------------------ gymnasium
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from crl.tasks import collection_key, goal_index, observation_kind
 from tasks.collect import collect_dataset, episode_sizes
 from tasks.rendering import offscreen_renderer
-from tasks.spaces import goal_observation_space
+from tasks.spaces import goal_observation, goal_observation_space
 
 # Raise whenever the scripted solvers or rendering change what is collected (part of the cache key).
 COLLECTION_VERSION = 1
@@ -161,10 +161,7 @@ class RobosuiteGoalEnv(gym.Env):
         return self._observation(), 0.0, False, self._t >= self.horizon, {"success": self._success()}
 
     def _observation(self) -> dict[str, np.ndarray]:
-        obs = {"state": self._state(), "goal_state": self.goal_state}
-        if self.obs_mode == "image":
-            obs |= {"image": self.render(), "goal_image": self.goal_image.copy()}  # a fresh array each step
-        return obs
+        return goal_observation(self.obs_mode, self._state(), self.goal_state, self.render, self.goal_image)
 
     def close(self) -> None:
         if self.renderer is not None:

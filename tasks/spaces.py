@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import gymnasium as gym
 import numpy as np
 
@@ -14,3 +16,13 @@ def goal_observation_space(state_dim: int, image_size: int, obs: str) -> gym.spa
         image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         spaces |= {"image": image, "goal_image": image}
     return gym.spaces.Dict(spaces)
+
+
+def goal_observation(obs: str, state: np.ndarray, goal_state: np.ndarray, render: Callable[[], np.ndarray],
+                     goal_image: np.ndarray | None) -> dict[str, np.ndarray]:
+    """One observation of `goal_observation_space`: the states, and when obs == "image" the camera's frame (`render`
+    is called only then) and a copy of the goal image, so that no two steps share an array a caller may keep."""
+    observation = {"state": state, "goal_state": goal_state}
+    if obs == "image":
+        observation |= {"image": render(), "goal_image": goal_image.copy()}
+    return observation

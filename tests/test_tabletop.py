@@ -1,5 +1,6 @@
 """The five tabletop tasks: construction, determinism, success rules, primitives, oracle, data and bad input."""
 
+import functools
 import json
 
 import numpy as np
@@ -43,6 +44,32 @@ def test_task_constructs_renders_and_steps_deterministically(task):
     _, frames2, states2, _ = _rollout(task)
     np.testing.assert_array_equal(frames, frames2)
     np.testing.assert_array_equal(states, states2)
+
+
+def _bridge_sim(obs, image_size):
+    from real_eval.bridge_task import BridgeSimEnv
+
+    return BridgeSimEnv(obs, image_size, num_eval_goals=1)
+
+
+@pytest.mark.parametrize("make", [functools.partial(tasks.make, "reach"), functools.partial(tasks.make, "drawer"),
+                                  _bridge_sim], ids=["reach", "drawer", "bridge_sim"])
+@pytest.mark.parametrize("obs_kind", ["image", "state"])
+def test_observations_fit_the_space_and_a_kept_one_is_not_changed_by_later_steps(make, obs_kind):
+    env = make(obs=obs_kind, image_size=24)
+    try:
+        kept, _ = env.reset(seed=0, options={"goal_index": 0})
+        before = {k: v.copy() for k, v in kept.items()}
+        assert env.observation_space.contains(kept)
+        assert set(kept) == ({"state", "goal_state", "image", "goal_image"} if obs_kind == "image"
+                             else {"state", "goal_state"})
+        for _ in range(3):
+            obs, *_ = env.step(env.action_space.high)
+            assert all(obs[k] is not kept[k] for k in ("image", "goal_image") if k in obs)
+        for k, v in before.items():
+            np.testing.assert_array_equal(kept[k], v, err_msg=k)
+    finally:
+        env.close()
 
 
 @pytest.mark.parametrize("size", [64, 128])

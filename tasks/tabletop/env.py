@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from crl.tasks import goal_index
-from tasks.spaces import goal_observation_space
+from tasks.spaces import goal_observation, goal_observation_space
 from tasks.tabletop import specs
 from tasks.tabletop.scene import STATE_DIM, Scene, SceneState
 
@@ -123,10 +123,8 @@ class TabletopEnv(gym.Env):
         return specs.success(self.task, self.scene.state(), self.goal, self.options)
 
     def _observation(self) -> dict[str, np.ndarray]:
-        obs = {"state": self.scene.state().vector(), "goal_state": self.goal.vector()}
-        if self.obs_mode == "image":
-            obs |= {"image": self.scene.render(), "goal_image": self.goal_image.copy()}  # a fresh array each step
-        return obs
+        return goal_observation(self.obs_mode, self.scene.state().vector(), self.goal.vector(), self.scene.render,
+                                self.goal_image)
 
     def render(self) -> np.ndarray:
         return self.scene.render()
