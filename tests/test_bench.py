@@ -43,6 +43,28 @@ def test_one_configuration_prints_and_writes_its_timings(tmp_path, capsys):
     assert "ms in one process" in printed
 
 
+def test_a_baselines_configuration_times_the_baselines_own_step(monkeypatch, tmp_path, capsys):
+    from crl.baselines.gcbc import GCBC
+
+    steps = []
+    original = GCBC.training_step
+    monkeypatch.setattr(GCBC, "training_step", lambda self, *a: (steps.append(1), original(self, *a))[1])
+    out = tmp_path / "bench.json"
+    assert main(["experiment=smoke", "algo=gcbc", "bench.steps=2", "bench.warmup=1", f"bench.out={out}"]) == 0
+    printed = capsys.readouterr().out
+    assert len(steps) >= 3 and "method=gcbc" in printed and "no bare eager reference" in printed
+    result = json.loads(out.read_text())["result"]
+    assert result["full_ms"] > 0 and result["reference_ms"] is None  # the bare reference is stable CRL's step
+
+
+@pytest.mark.parametrize("suite", ["speed", "pieces", "precision"])
+def test_stable_crl_suites_refuse_a_baseline_in_one_line(suite, capsys):
+    assert main([f"suite={suite}", "experiment=smoke", "algo=gcbc"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"error: algo.method: suite={suite} measures stable CRL's step, got 'gcbc'; time a baseline's "
+                   "training loop with python -m crl.bench algo=gcbc (no suite=)")
+
+
 def test_out_of_range_counts_and_a_missing_latency_file_are_one_line_errors(tmp_path, capsys):
     assert main(["bench.steps=0"]) == 2
     assert capsys.readouterr().err.strip() == "error: bench.steps: expected int >= 1, got 0"

@@ -87,7 +87,8 @@ def machine_speed(size: int = 1024, seconds: float = 0.25) -> dict[str, float]:
 
 
 def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
-    """The full loop and the bare reference for one configuration."""
+    """The full loop and the bare reference for one configuration. The bare reference is stable CRL's step, so a
+    baseline (`algo.method` other than stable_crl) has none: `reference_ms` is None."""
     import tempfile
 
     from crl.bench.step import synthetic_dataset, time_batch_assembly, time_full_loop, time_reference_step
@@ -96,10 +97,26 @@ def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
         path = synthetic_dataset(Path(tmp) / "data", cfg.task.image_size, action_dim)
         full = time_full_loop(cfg, path, steps, warmup)
         data = time_batch_assembly(cfg, path, steps)
-    obs_shape = (cfg.task.image_size,) * 2 + (3,) if cfg.task.obs.value == "image" else (12,)
-    reference = time_reference_step(cfg, obs_shape, action_dim, steps, warmup, full["device"])
-    return {"full_ms": full["ms"], "reference_ms": reference["ms"], "outside_share": full["outside_share"],
+    reference_ms = None
+    if _method(cfg) == "stable_crl":
+        obs_shape = (cfg.task.image_size,) * 2 + (3,) if cfg.task.obs.value == "image" else (12,)
+        reference_ms = time_reference_step(cfg, obs_shape, action_dim, steps, warmup, full["device"])["ms"]
+    return {"full_ms": full["ms"], "reference_ms": reference_ms, "outside_share": full["outside_share"],
             "data_ms": data["ms"], "batch_megabytes": data["megabytes"], "device": full["device"]}
+
+
+def _method(cfg) -> str:
+    return getattr(cfg.algo.method, "value", cfg.algo.method)
+
+
+def require_stable_crl(cfg, suite: str) -> None:
+    """The speed, pieces and precision suites measure stable CRL's step (against its bare reference, or its critic
+    gradients): a baseline's configuration is refused rather than timed as something it is not."""
+    from crl.config import ConfigError
+
+    if _method(cfg) != "stable_crl":
+        raise ConfigError(f"algo.method: suite={suite} measures stable CRL's step, got {_method(cfg)!r}; time a "
+                          f"baseline's training loop with python -m crl.bench algo={_method(cfg)} (no suite=)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -159,17 +176,19 @@ def main(argv: list[str] | None = None) -> int:
             if suite == "precision":
                 from crl.bench.precision import run
 
+                require_stable_crl(cfg, suite)
                 result = run(cfg, steps=own["bench.steps"] or 50)
             else:
                 result = run_step(cfg, steps, warmup, action_dim)
                 a, d = cfg.algo, cfg.data
-                print(f"device={result['device']} precision={cfg.trainer.precision} batch={d.batch_size} "
-                      f"obs={cfg.task.obs.value} image={cfg.task.image_size} mlp=({a.mlp_width},{a.mlp_depth}) "
-                      f"objective={a.critic_objective.value}: full loop {result['full_ms']:.1f} ms/step "
-                      f"({d.batch_size / result['full_ms'] * 1000:.0f} transitions/s, "
-                      f"{100 * result['outside_share']:.1f}% outside the step); bare eager reference "
-                      f"{result['reference_ms']:.1f} ms/step; a batch ({result['batch_megabytes']:.1f} MB) "
-                      f"assembled in {result['data_ms']:.1f} ms in one process")
+                reference = ("no bare eager reference (it is stable CRL's step)" if result["reference_ms"] is None
+                             else f"bare eager reference {result['reference_ms']:.1f} ms/step")
+                print(f"device={result['device']} method={_method(cfg)} precision={cfg.trainer.precision} "
+                      f"batch={d.batch_size} obs={cfg.task.obs.value} image={cfg.task.image_size} "
+                      f"mlp=({a.mlp_width},{a.mlp_depth}) objective={a.critic_objective.value}: full loop "
+                      f"{result['full_ms']:.1f} ms/step ({d.batch_size / result['full_ms'] * 1000:.0f} transitions/s, "
+                      f"{100 * result['outside_share']:.1f}% outside the step); {reference}; a batch "
+                      f"({result['batch_megabytes']:.1f} MB) assembled in {result['data_ms']:.1f} ms in one process")
     except (ConfigError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -34,9 +34,10 @@ def grid(kind: str) -> list[tuple[str, int, int]]:
 
 
 def run_speed_suite(overrides: list[str], steps: int, warmup: int, action_dim: int, kind: str = "full") -> list[dict]:
-    from crl.bench import run_step
+    from crl.bench import require_stable_crl, run_step
     from crl.config import load_config
 
+    require_stable_crl(load_config(list(overrides)), "speed")
     rows = []
     cells = grid(kind)
     started = time.time()
@@ -94,10 +95,11 @@ def run_pieces_suite(overrides: list[str], steps: int, warmup: int, action_dim: 
     Runs of the same configuration differ by about 10% on these machines, more than some pieces change, so each
     piece is timed in `rounds` A/B rounds against perf=fp32 (baseline, then piece, in one process) and reported as
     the median of its per-round speed-ups."""
-    from crl.bench import run_step
+    from crl.bench import require_stable_crl, run_step
     from crl.config import load_config
 
     baseline_cfg = load_config(["perf=fp32", *overrides])
+    require_stable_crl(baseline_cfg, "pieces")
     rows = []
     for name, extra in PIECES[1:]:
         base = [] if extra == ["perf=fast"] else ["perf=fp32"]

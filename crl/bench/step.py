@@ -39,13 +39,14 @@ def _sync(device: torch.device) -> None:
 
 
 def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, float]:
-    """ms per training step of `crl.train`'s loop, and the share of each step spent outside the module's
-    `training_step` (fetching the batch from the DataLoader, Lightning's bookkeeping)."""
+    """ms per training step of `crl.train`'s loop for `cfg.algo.method` (stable CRL or a baseline), and the share of
+    each step spent outside the module's `training_step` (fetching the batch from the DataLoader, Lightning's
+    bookkeeping)."""
     import lightning as L
 
+    from crl.algorithms import module_class
     from crl.data.datamodule import GoalDataModule
     from crl.loggers import quiet_lightning
-    from crl.module import StableCRL
     from crl.perf import apply_thread_settings, build_at_effective_precision
 
     quiet_lightning()
@@ -65,7 +66,7 @@ def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, f
 
     apply_thread_settings(cfg.perf)
     dm = GoalDataModule.from_config(data_path, cfg, val_fraction=0.0, val_batches=0)
-    module = StableCRL.for_data(cfg, dm)
+    module = module_class(cfg.algo.method).for_data(cfg, dm)
     timer = Timer()
 
     def construct():
