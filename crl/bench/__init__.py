@@ -106,7 +106,9 @@ def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
 
 
 def _method(cfg) -> str:
-    return getattr(cfg.algo.method, "value", cfg.algo.method)
+    from crl.config import Method
+
+    return Method(cfg.algo.method).value  # the name algo.method validates against, whether cfg holds the enum or str
 
 
 def require_stable_crl(cfg, suite: str) -> None:
