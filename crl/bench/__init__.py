@@ -4,6 +4,7 @@
     python -m crl.bench suite=speed [bench.*=...]        the speed table of docs/performance.md
     python -m crl.bench suite=pieces [overrides]         each piece of the fast path alone, at one configuration
     python -m crl.bench suite=precision [overrides]      fp32 against bf16 critic gradients on one batch
+    python -m crl.bench suite=profile [overrides]        where one configuration's step spends its time
     python -m crl.bench latency=<file.ckpt|.pt|.onnx>    batch-1 select_action latency
     python -m crl.bench suite=<experiment suite> seeds=3 preset=<cpu|state|paper|smoke> out=<dir> [overrides]
         a grid of training runs, resumable, aggregated into results.csv, results.md and figures:
@@ -30,7 +31,7 @@ import json
 import sys
 from pathlib import Path
 
-TIMING_SUITES = ("step", "speed", "pieces", "precision")
+TIMING_SUITES = ("step", "speed", "pieces", "precision", "profile")
 
 
 def _bench_args() -> dict:
@@ -173,6 +174,10 @@ def main(argv: list[str] | None = None) -> int:
             from crl.bench.speed import run_pieces_suite
 
             result = run_pieces_suite(rest, steps, warmup, action_dim)
+        elif suite == "profile":
+            from crl.bench.profile import run_profile_suite
+
+            result = run_profile_suite(rest, steps, warmup, action_dim)
         else:
             cfg = load_config(rest)
             if suite == "precision":

@@ -38,10 +38,10 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()  # a CPU-GPU sync point, only here in the benchmark
 
 
-def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, float]:
+def time_full_loop(cfg, data_path: Path, steps: int, warmup: int, callbacks: list | None = None) -> dict[str, float]:
     """ms per training step of `crl.train`'s loop for `cfg.algo.method` (stable CRL or a baseline), and the share of
     each step spent outside the module's `training_step` (fetching the batch from the DataLoader, Lightning's
-    bookkeeping)."""
+    bookkeeping). `callbacks` join the trainer's (`suite=profile` profiles the timed steps with one)."""
     import lightning as L
 
     from crl.algorithms import module_class
@@ -71,8 +71,9 @@ def time_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict[str, f
 
     def construct():
         return L.Trainer(max_steps=warmup + steps + 1, accelerator=cfg.trainer.accelerator, devices=1,
-                         precision=cfg.trainer.precision, logger=False, callbacks=[timer], enable_checkpointing=False,
-                         enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
+                         precision=cfg.trainer.precision, logger=False, callbacks=[timer, *(callbacks or [])],
+                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                         limit_val_batches=0)
 
     # time what `crl.train` would run here; the reference step then runs at the precision this one ran at
     trainer = build_at_effective_precision(cfg, construct)
