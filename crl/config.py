@@ -212,6 +212,8 @@ class EvalConfig:
 @dataclass
 class PerfConfig:
     share_encodings: bool = doc(False, "the critic encodes s (and g for mc) once for both losses (exact)")
+    bf16_images: bool = doc(False, "under bf16 autocast, scale uint8 images straight to bf16, the dtype the first "
+                            "convolution casts them to: half the bytes through stacking and cropping (exact)")
     channels_last: bool = doc(False, "NHWC memory format for the convolutions")
     compile: bool = doc(False, "torch.compile each encoder and MLP head")
     adam: AdamImpl = doc(AdamImpl.default, "Adam implementation: default, foreach or fused")

@@ -23,7 +23,14 @@ from torch import nn
 from crl.augment import maybe_random_crop
 from crl.config import ConfigError, CriticObjective, from_container
 from crl.losses import actor_loss, contrastive_metrics, mc_critic_loss, td_critic_loss, td_importance_weight
-from crl.networks import build_networks, load_resnet18_weights, read_resnet18_weights, to_float_image
+from crl.networks import (
+    ConvEncoder,
+    ResNetEncoder,
+    build_networks,
+    load_resnet18_weights,
+    read_resnet18_weights,
+    to_float_image,
+)
 
 _TRAIN_STREAM, _VAL_STREAM = 0, 1
 
@@ -105,12 +112,26 @@ class GoalConditionedModule(L.LightningModule):
     def prepare_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """A loader's batch (uint8 images or float states, raw actions) as the float inputs the losses take;
         `goal_offset` (frames from s to g) passes as it is."""
-        convert = to_float_image if self.images else (lambda x: x.float())
+        image_dtype = self.image_dtype()
+        convert = (lambda x: to_float_image(x, image_dtype)) if self.images else (lambda x: x.float())
         frames = ("observation", "next_observation", "goal", *self.batch_fields)
         out = {k: convert(batch[k]) for k in frames} | {"action": self._actions(batch)}
         if "goal_offset" in batch:
             out["goal_offset"] = batch["goal_offset"]
         return out
+
+    def image_dtype(self) -> torch.dtype:
+        """bf16 under bf16 autocast with `perf.bf16_images`, else fp32. Where every image encoder's first operation
+        is a convolution, which autocast feeds bf16 anyway, and stacking and cropping only copy values, the step
+        computes the same numbers moving half the bytes; an encoder that standardises its images first (the ResNet
+        with ImageNet weights) keeps them fp32."""
+        kind = self.device.type
+        if (self.perf.bf16_images and torch.is_autocast_enabled(kind)
+                and torch.get_autocast_dtype(kind) == torch.bfloat16
+                and all(getattr(m, "convolves_first", True) for m in self.modules()
+                        if isinstance(m, (ConvEncoder, ResNetEncoder)))):
+            return torch.bfloat16
+        return torch.float32
 
     def _actions(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return (batch["action"].float() - self.action_mean) / self.action_std

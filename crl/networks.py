@@ -15,9 +15,12 @@ import torch
 from torch import nn
 
 
-def to_float_image(images: torch.Tensor) -> torch.Tensor:
-    """uint8 (B, H, W, C) -> float (B, C, H, W) in [0, 1]. Done on the device so batches travel as uint8."""
-    return images.permute(0, 3, 1, 2).float().div_(255.0)
+def to_float_image(images: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """uint8 (B, H, W, C) -> float (B, C, H, W) in [0, 1]. Done on the device so batches travel as uint8.
+
+    In bf16 each of the 256 values is the fp32 value rounded to bf16 (the bf16 division runs in fp32 and rounds
+    once; tests/test_module.py checks all 256), which is what autocast would cast the fp32 image to."""
+    return images.permute(0, 3, 1, 2).to(dtype).div_(255.0)
 
 
 def uniform_init_(layer: nn.Linear, limit: float | None, bias: bool = False) -> nn.Linear:
@@ -65,6 +68,8 @@ class RlkitLayerNorm(nn.Module):
 
 class ConvEncoder(nn.Module):
     """D1: the shallow 3-layer CNN; D3: LayerNorm over (C, H, W) after each conv, before the ReLU."""
+
+    convolves_first = True  # images meet a convolution first, which autocast feeds bf16 (`perf.bf16_images`)
 
     def __init__(
         self,
@@ -119,6 +124,8 @@ class ResNetEncoder(nn.Module):
         self.net = net
         self.out_dim = 512
         self.standardise = imagenet_inputs
+        # standardising fp32 images and then rounding to bf16 differs from standardising bf16 ones
+        self.convolves_first = not imagenet_inputs
         if imagenet_inputs:
             stack = in_channels // 3
             self.register_buffer("mean", torch.tensor(IMAGENET_MEAN * stack).view(1, -1, 1, 1))

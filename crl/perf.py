@@ -7,6 +7,8 @@ every piece that measured faster; docs/performance.md has the table):
   the losses, logits and TD weights are computed in fp32 (`crl.losses`).
 - `perf.share_encodings`: the critic encodes the observation once for both losses (the actor's Q term takes it
   as a constant).
+- `perf.bf16_images`: under bf16 autocast the uint8 images are scaled straight to bf16, the values autocast would
+  give the first convolution, so stacking and random-cropping them move half the bytes (exact).
 - `perf.channels_last`: NHWC convolutions (the uint8 NHWC batches become channels-last tensors without a copy).
 - `perf.compile`: `torch.compile` of each network piece (encoders and MLP heads), in place, so checkpoints keep
   their parameter names.

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 
 from crl.config import load_config, to_container
 from crl.module import _TRAIN_STREAM, _VAL_STREAM, StableCRL
+from crl.networks import to_float_image
 
 B, A, SIZE = 5, 2, 16  # batch, action dim, image size
 
@@ -421,6 +422,65 @@ def test_shared_encodings_give_the_same_losses_and_gradients_as_separate_passes(
         torch.testing.assert_close(g1[name], g0[name], rtol=1e-5, atol=1e-7, msg=name)
     for key in m0:
         torch.testing.assert_close(m1[key], m0[key], rtol=1e-5, atol=1e-7, msg=key)
+
+
+def test_uint8_images_scaled_in_bf16_are_autocasts_rounding_of_the_fp32_ones():
+    every_value = torch.arange(256, dtype=torch.uint8).view(1, 16, 16, 1).expand(2, 16, 16, 3)
+    fp32 = to_float_image(every_value)
+    bf16 = to_float_image(every_value, torch.bfloat16)
+    assert bf16.dtype == torch.bfloat16 and bf16.stride() == fp32.stride()
+    assert torch.equal(bf16, fp32.to(torch.bfloat16))
+
+
+def _bf16_step(module, batch):
+    module.zero_grad(set_to_none=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        prepared = module.prepare_batch(batch)
+        loss_actor, loss_critic, metrics = module.compute_losses(prepared, torch.Generator().manual_seed(3))
+    (loss_actor + loss_critic).backward()
+    grads = {n: p.grad.clone() for n, p in module.named_parameters() if p.grad is not None}
+    return prepared["observation"].dtype, (loss_actor, loss_critic), metrics, grads
+
+
+@pytest.mark.parametrize("overrides", [
+    ("algo.critic_objective=td",), ("algo.critic_objective=mc",),
+    ("algo.encoder=resnet18",),
+    ("algo.encoder=resnet18", "algo.encoder_weights=imagenet.pt"),  # standardises its inputs: they stay fp32
+])
+def test_bf16_images_change_the_bytes_moved_not_a_single_number(overrides):
+    """`perf.bf16_images` under bf16 autocast: with cropping on, the losses, metrics and every gradient are
+    bitwise those of fp32 images, which autocast casts to bf16 at the first convolution."""
+    # 32 px for the ResNet: at 16 px its last stage is 1x1, where oneDNN's bf16 weight gradient of the padded 3x3
+    # convolution is not even repeatable (garbage in the taps that see only padding; not so from 32 px on)
+    size = 32 if "algo.encoder=resnet18" in overrides else SIZE
+    g = torch.Generator().manual_seed(0)
+    batch = {k: torch.randint(0, 256, (B, size, size, 3), generator=g, dtype=torch.uint8)
+             for k in ("observation", "next_observation", "goal")} | {"action": torch.rand(B, A, generator=g) * 2 - 1}
+    runs = {}
+    for on in (False, True):
+        cfg = load_config(["experiment=smoke", "algo.mlp_width=8", "algo.mlp_depth=1", "algo.cnn_channels=[4,4,4]",
+                           "algo.augment_prob=1.0", f"perf.bf16_images={str(on).lower()}", *overrides])
+        torch.manual_seed(0)
+        runs[on] = _bf16_step(StableCRL(to_container(cfg), (size, size, 3), A, [-1.0] * A, [1.0] * A), batch)
+    standardised = "algo.encoder_weights=imagenet.pt" in overrides
+    assert runs[False][0] == torch.float32 and runs[True][0] == (torch.float32 if standardised else torch.bfloat16)
+    for off_value, on_value in zip(runs[False][1], runs[True][1], strict=True):
+        assert torch.equal(off_value, on_value)
+    assert runs[False][2].keys() == runs[True][2].keys() and runs[False][3].keys() == runs[True][3].keys()
+    for key in runs[False][2]:
+        assert torch.equal(runs[False][2][key], runs[True][2][key]), key
+    for name in runs[False][3]:
+        assert torch.equal(runs[False][3][name], runs[True][3][name]), name
+
+
+def test_bf16_images_only_under_bf16_autocast():
+    m, batch = tiny_module("perf.bf16_images=true"), uint8_batch()
+    assert m.prepare_batch(batch)["observation"].dtype == torch.float32  # fp32 training: no autocast
+    with torch.autocast("cpu", dtype=torch.float16):
+        assert m.prepare_batch(batch)["observation"].dtype == torch.float32
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert m.prepare_batch(batch)["observation"].dtype == torch.bfloat16
+        assert m.prepare_batch(batch)["action"].dtype == torch.float32
 
 
 def _losses_and_gradients(m, batch, bf16: bool):

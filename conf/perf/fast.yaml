@@ -4,6 +4,7 @@ trainer:
   precision: bf16-mixed
 perf:
   share_encodings: true
+  bf16_images: true
   channels_last: false
   compile: false
   bf16_fallback: true  # where bf16 would be emulated (no AVX512 / AMX, a GPU before Ampere), train in fp32

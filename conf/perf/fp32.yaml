@@ -3,6 +3,7 @@ trainer:
   precision: 32-true
 perf:
   share_encodings: false
+  bf16_images: false
   channels_last: false
   compile: false
   bf16_fallback: false
