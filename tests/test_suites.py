@@ -524,6 +524,18 @@ def test_the_ablations_reference_and_each_sweeps_default_are_the_comparisons_sta
                     "dataset_size": ["fraction=1.0"]}
 
 
+def test_a_bitwise_exact_perf_setting_leaves_the_training_key_as_it_was(tmp_path):
+    """A run trained before `perf.bf16_images` existed keeps its key; a setting that changes the numbers does not."""
+    from crl.bench.runner import training_key
+
+    run = plan(SUITES["comparison"], "cpu", 1, tmp_path, tasks=("drawer",), cells=("stable_crl",))[0]
+    recorded = json.loads(training_key(run, "cpu", []))
+    recorded["config"]["perf"].pop("bf16_images", None)  # the key as it read before the setting existed
+    assert json.loads(training_key(run, "cpu", ["perf.bf16_images=false"])) == recorded
+    assert training_key(run, "cpu", ["perf.bf16_images=true"]) == training_key(run, "cpu", [])
+    assert training_key(run, "cpu", ["perf.share_encodings=false"]) != training_key(run, "cpu", [])
+
+
 def test_only_finished_trainings_of_other_suites_are_offered_for_borrowing(tmp_path):
     """A run still training, a run that itself evaluated borrowed weights, and the suite's own runs are not
     trainings another run can borrow; a finished one is, under its key and with its cell's own name."""
@@ -679,7 +691,8 @@ def test_bad_suite_arguments_name_the_key(capsys, tmp_path):
     from crl.bench import main
 
     assert main(["suite=nope"]) == 2
-    assert "suite: expected one of step, speed, pieces, precision, comparison, ablation" in capsys.readouterr().err
+    expected = "suite: expected one of step, speed, pieces, precision, profile, comparison, ablation"
+    assert expected in capsys.readouterr().err
     assert main(["suite=comparison", "preset=gpu"]) == 2
     assert "preset: expected one of cpu, state, paper, smoke, got 'gpu'" in capsys.readouterr().err
     for bad in ("0", "2:1", "-1:2", "a", "1:b", "1:2:3"):

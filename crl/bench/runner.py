@@ -60,6 +60,9 @@ def command(run: Run, preset: str, extra: list[str]) -> list[str]:
 # What a task's evaluation reads and its training does not (crl.train uses task.name only to find the dataset, and
 # the dataset's own key is part of `training_key`)
 EVAL_ONLY_TASK_KEYS = ("name", "horizon", "num_eval_goals")
+# perf settings that change how a step runs and not a single number it computes (tests/test_module.py compares them
+# bitwise): left out of the key, so trainings recorded before such a setting existed still match
+BITWISE_EXACT_PERF_KEYS = ("bf16_images",)
 
 
 def training_key(run: Run, preset: str, extra: list[str]) -> str:
@@ -72,6 +75,8 @@ def training_key(run: Run, preset: str, extra: list[str]) -> str:
     held = to_container(cfg)
     for key in EVAL_ONLY_TASK_KEYS:
         held["task"].pop(key)
+    for key in BITWISE_EXACT_PERF_KEYS:
+        held["perf"].pop(key)
     return json.dumps({"config": held, "dataset": str(dataset_path(cfg))}, sort_keys=True)
 
 
