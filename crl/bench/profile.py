@@ -71,13 +71,13 @@ def profile_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict:
         def __init__(self):
             self.profiler: torch.profiler.profile | None = None
             self.batches = 0
-            self.device = False
+            self.on_cuda = False
 
         # from the end of the last warm-up step to the end of the last profiled one: `steps` batch fetches and steps
         def start(self, trainer) -> None:
-            self.device = trainer.strategy.root_device.type == "cuda"
+            self.on_cuda = trainer.strategy.root_device.type == "cuda"
             activities = [torch.profiler.ProfilerActivity.CPU]
-            if self.device:
+            if self.on_cuda:
                 torch.cuda.synchronize()
                 activities.append(torch.profiler.ProfilerActivity.CUDA)
             self.profiler = torch.profiler.profile(activities=activities)
@@ -92,13 +92,13 @@ def profile_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict:
             if self.batches == warmup:
                 self.start(trainer)
             elif self.batches == warmup + steps:
-                if self.device:
+                if self.on_cuda:
                     torch.cuda.synchronize()
                 self.profiler.__exit__(None, None, None)
 
     profile = Profile()
     timing = time_full_loop(cfg, data_path, steps, warmup, callbacks=[profile])
-    result = breakdown(profile.profiler.key_averages(), steps, profile.device)
+    result = breakdown(profile.profiler.key_averages(), steps, profile.on_cuda)
     return result | {"step_ms": timing["ms_mean"], "device": timing["device"]}  # the mean, as the sums are
 
 
