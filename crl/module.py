@@ -11,6 +11,7 @@ Randomness of a step comes from one generator, drawn in a fixed order: the augme
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -127,11 +128,14 @@ class GoalConditionedModule(L.LightningModule):
         with ImageNet weights) keeps them fp32."""
         kind = self.device.type
         if (self.perf.bf16_images and torch.is_autocast_enabled(kind)
-                and torch.get_autocast_dtype(kind) == torch.bfloat16
-                and all(getattr(m, "convolves_first", True) for m in self.modules()
-                        if isinstance(m, (ConvEncoder, ResNetEncoder)))):
+                and torch.get_autocast_dtype(kind) == torch.bfloat16 and self._encoders_convolve_first):
             return torch.bfloat16
         return torch.float32
+
+    @functools.cached_property
+    def _encoders_convolve_first(self) -> bool:
+        # fixed once the networks are built: walked once, not at every step
+        return all(m.convolves_first for m in self.modules() if isinstance(m, (ConvEncoder, ResNetEncoder)))
 
     def _actions(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return (batch["action"].float() - self.action_mean) / self.action_std
