@@ -90,12 +90,9 @@ def machine_speed(size: int = 1024, seconds: float = 0.25) -> dict[str, float]:
 def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
     """The full loop and the bare reference for one configuration. The bare reference is stable CRL's step, so a
     baseline (`algo.method` other than stable_crl) has none: `reference_ms` is None."""
-    import tempfile
+    from crl.bench.step import temporary_synthetic_dataset, time_batch_assembly, time_full_loop, time_reference_step
 
-    from crl.bench.step import synthetic_dataset, time_batch_assembly, time_full_loop, time_reference_step
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = synthetic_dataset(Path(tmp) / "data", cfg.task.image_size, action_dim)
+    with temporary_synthetic_dataset(cfg.task.image_size, action_dim) as path:
         full = time_full_loop(cfg, path, steps, warmup)
         data = time_batch_assembly(cfg, path, steps)
     reference_ms = None

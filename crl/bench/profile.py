@@ -103,14 +103,11 @@ def profile_full_loop(cfg, data_path: Path, steps: int, warmup: int) -> dict:
 
 
 def run_profile_suite(overrides: list[str], steps: int, warmup: int, action_dim: int) -> dict:
-    import tempfile
-
-    from crl.bench.step import synthetic_dataset
+    from crl.bench.step import temporary_synthetic_dataset
     from crl.config import load_config
 
     cfg = load_config(list(overrides))
-    with tempfile.TemporaryDirectory() as tmp:
-        path = synthetic_dataset(Path(tmp) / "data", cfg.task.image_size, action_dim)
+    with temporary_synthetic_dataset(cfg.task.image_size, action_dim) as path:
         result = profile_full_loop(cfg, path, steps, warmup)
     a = cfg.algo
     print(f"device={result['device']} precision={cfg.trainer.precision} batch={cfg.data.batch_size} "

@@ -10,8 +10,9 @@ the project's loop costs or saves.
 from __future__ import annotations
 
 import math
+import tempfile
 import time
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,13 @@ def synthetic_dataset(path: Path, image_size: int, action_dim: int, state_dim: i
                                state=rng.normal(size=(length, state_dim)),
                                action=rng.uniform(-1, 1, (length, action_dim)))
     return path
+
+
+@contextmanager
+def temporary_synthetic_dataset(image_size: int, action_dim: int):
+    """`synthetic_dataset` in a temporary folder that is removed on exit: what a timed configuration learns from."""
+    with tempfile.TemporaryDirectory() as tmp:
+        yield synthetic_dataset(Path(tmp) / "data", image_size, action_dim)
 
 
 def _sync(device: torch.device) -> None:
