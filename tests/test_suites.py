@@ -509,6 +509,35 @@ def test_tasks_that_share_their_data_train_once_and_the_others_evaluate_those_we
             in (suite / "results.md").read_text())
 
 
+def test_a_dataset_the_cache_lacks_is_collected_once_before_runs_side_by_side_start(tmp_path, capsys):
+    """Two runs started side by side on an empty cache would each collect the same dataset, keep one copy and
+    count the collection in their wall time; the suite collects it once, first, with all the cores."""
+    from crl.bench import main
+
+    cache = tmp_path / "cache"
+    args = ["suite=comparison", "preset=smoke", "seeds=2", f"out={tmp_path / 'out'}", "tasks=drawer", "cells=gcbc",
+            "jobs=2", f"data.cache_dir={cache}", "task.collect.transitions=200", "task.horizon=8",
+            "task.num_eval_goals=2", "eval.batch_envs=2", "trainer.max_steps=4", "trainer.val_every=2",
+            "eval.every=4", "logger=none", "eval.random_baseline=false"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.count("collecting the 'drawer' dataset") == 1
+    assert out.index("before the runs (in no run's wall time)") < out.index("[1/2] drawer gcbc seed")
+    runs = tmp_path / "out" / "comparison" / "drawer" / "gcbc"
+    assert not any("collecting" in (runs / f"seed{s}.log").read_text() for s in (0, 1))
+    assert [p.name for p in cache.iterdir()] == [next(cache.iterdir()).name]  # one dataset, no copy left behind
+
+
+def test_a_suites_missing_data_path_is_one_error_before_any_run_starts(tmp_path, capsys):
+    from crl.bench import main
+
+    missing = tmp_path / "nowhere"
+    assert main(["suite=comparison", "preset=smoke", "seeds=2", f"out={tmp_path / 'out'}", "tasks=reach",
+                 "cells=gcbc", f"data.path={missing}"]) == 2
+    assert f"error: data.path: {missing} does not exist" in capsys.readouterr().err
+    assert not list((tmp_path / "out" / "comparison").glob("reach/gcbc/seed*.log"))  # no run started
+
+
 def test_the_ablations_reference_and_each_sweeps_default_are_the_comparisons_stable_crl_training(tmp_path):
     """What sharing trainings across suites saves at preset=cpu: one training per seed in each suite but the first."""
     from crl.bench.runner import training_key

@@ -184,6 +184,29 @@ def random_runs(runs: list[Run], extra: list[str]) -> list[Run]:
             for task, runs_of_task in _by_task(runs).items() if not all(map(measured_beside, runs_of_task))]
 
 
+def collect_missing_datasets(trainings: list[Run], preset: str, extra: list[str], log=print) -> list[Path]:
+    """Collect each dataset the trainings learn from that the cache lacks, once and before any run starts. Runs
+    started side by side on an empty cache would each collect the same dataset (one copy is kept, the others thrown
+    away), each on its share of the cores and each counting the collection in its wall time. Returns the datasets
+    collected."""
+    from crl.tasks import dataset_path, ensure_dataset
+
+    collected: list[Path] = []
+    for run in trainings:
+        cfg = load_config(run_overrides(run, preset, extra))
+        path = dataset_path(cfg)
+        if path in collected or path.exists():
+            continue
+        start = time.time()
+        try:
+            ensure_dataset(cfg, log)
+        except FileNotFoundError as exc:  # a data.path that does not exist: one error now, not one per run
+            raise ConfigError(str(exc)) from exc
+        collected.append(path)
+        log(f"collected in {(time.time() - start) / 60:.1f} min, before the runs (in no run's wall time)")
+    return collected
+
+
 def _by_task(runs: list[Run]) -> dict[str, list[Run]]:
     grouped: dict[str, list[Run]] = {}
     for run in runs:
@@ -217,6 +240,7 @@ def run_suite(name: str, preset: str, seeds: int | range, out: Path, extra: list
     waiting, running, failed = list(todo), {}, set()
     durations: dict[Job, list[float]] = {}
     kind = {r: "random" if r.cell is RANDOM else "evaluate" if r in source else "train" for r in todo}
+    collect_missing_datasets([r for r in todo if kind[r] == "train"], preset, [*extra, *shared], log)
     table = None
     previous = _stop_on_sigterm()
 
