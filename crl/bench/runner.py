@@ -184,27 +184,25 @@ def random_runs(runs: list[Run], extra: list[str]) -> list[Run]:
             for task, runs_of_task in _by_task(runs).items() if not all(map(measured_beside, runs_of_task))]
 
 
-def collect_missing_datasets(trainings: list[Run], preset: str, extra: list[str], log=print) -> list[Path]:
-    """Collect each dataset the trainings learn from that the cache lacks, once and before any run starts. Runs
-    started side by side on an empty cache would each collect the same dataset (one copy is kept, the others thrown
-    away), each on its share of the cores and each counting the collection in its wall time. Returns the datasets
-    collected."""
-    from crl.tasks import dataset_path, ensure_dataset
+def collect_missing_datasets(trainings: dict[Run, str], preset: str, extra: list[str], log=print) -> list[Path]:
+    """Collect each dataset that the trainings (each run with its `training_key`, which names its dataset) learn from
+    and the cache lacks, once and before any run starts. Runs started side by side on an empty cache would each
+    collect the same dataset (one copy is kept, the others thrown away), each on its share of the cores and each
+    counting the collection in its wall time. Returns the datasets collected."""
+    from crl.tasks import ensure_dataset
 
-    collected: list[Path] = []
-    for run in trainings:
-        cfg = load_config(run_overrides(run, preset, extra))
-        path = dataset_path(cfg)
-        if path in collected or path.exists():
-            continue
+    missing: dict[Path, Run] = {}
+    for run, key in trainings.items():
+        if not (path := Path(json.loads(key)["dataset"])).exists():
+            missing.setdefault(path, run)
+    for run in missing.values():
         start = time.time()
         try:
-            ensure_dataset(cfg, log)
+            ensure_dataset(load_config(run_overrides(run, preset, extra)), log)
         except FileNotFoundError as exc:  # a data.path that does not exist: one error now, not one per run
             raise ConfigError(str(exc)) from exc
-        collected.append(path)
         log(f"collected in {(time.time() - start) / 60:.1f} min, before the runs (in no run's wall time)")
-    return collected
+    return list(missing)
 
 
 def _by_task(runs: list[Run]) -> dict[str, list[Run]]:
@@ -240,7 +238,7 @@ def run_suite(name: str, preset: str, seeds: int | range, out: Path, extra: list
     waiting, running, failed = list(todo), {}, set()
     durations: dict[Job, list[float]] = {}
     kind = {r: "random" if r.cell is RANDOM else "evaluate" if r in source else "train" for r in todo}
-    collect_missing_datasets([r for r in todo if kind[r] == "train"], preset, [*extra, *shared], log)
+    collect_missing_datasets({r: keys[r] for r in todo if kind[r] == "train"}, preset, [*extra, *shared], log)
     table = None
     previous = _stop_on_sigterm()
 
