@@ -133,7 +133,7 @@ def ensure_dataset(cfg: DictConfig, log=print) -> Path:
     if path.exists():
         return path
     if cfg.data.path:
-        raise FileNotFoundError(f"data.path: {path} does not exist (unset data.path to collect the task's dataset)")
+        raise ConfigError(f"data.path: {path} does not exist (unset data.path to collect the task's dataset)")
     log(f"collecting the '{cfg.task.name}' dataset into {path} ...")
     try:
         return Path(load_task(cfg.task).collect(cfg.task, path))

@@ -525,7 +525,7 @@ def test_a_dataset_the_cache_lacks_is_collected_once_before_runs_side_by_side_st
     assert out.index("before the runs (in no run's wall time)") < out.index("[1/2] drawer gcbc seed")
     runs = tmp_path / "out" / "comparison" / "drawer" / "gcbc"
     assert not any("collecting" in (runs / f"seed{s}.log").read_text() for s in (0, 1))
-    assert [p.name for p in cache.iterdir()] == [next(cache.iterdir()).name]  # one dataset, no copy left behind
+    assert len(list(cache.iterdir())) == 1  # one dataset, no copy left behind
 
 
 def test_a_suites_missing_data_path_is_one_error_before_any_run_starts(tmp_path, capsys):

@@ -184,11 +184,12 @@ def random_runs(runs: list[Run], extra: list[str]) -> list[Run]:
             for task, runs_of_task in _by_task(runs).items() if not all(map(measured_beside, runs_of_task))]
 
 
-def collect_missing_datasets(trainings: dict[Run, str], preset: str, extra: list[str], log=print) -> list[Path]:
+def collect_missing_datasets(trainings: dict[Run, str], preset: str, extra: list[str], log=print) -> None:
     """Collect each dataset that the trainings (each run with its `training_key`, which names its dataset) learn from
     and the cache lacks, once and before any run starts. Runs started side by side on an empty cache would each
     collect the same dataset (one copy is kept, the others thrown away), each on its share of the cores and each
-    counting the collection in its wall time. Returns the datasets collected."""
+    counting the collection in its wall time. A `data.path` that does not exist is `ensure_dataset`'s ConfigError,
+    raised here once rather than by every run."""
     from crl.tasks import ensure_dataset
 
     missing: dict[Path, Run] = {}
@@ -197,12 +198,8 @@ def collect_missing_datasets(trainings: dict[Run, str], preset: str, extra: list
             missing.setdefault(path, run)
     for run in missing.values():
         start = time.time()
-        try:
-            ensure_dataset(load_config(run_overrides(run, preset, extra)), log)
-        except FileNotFoundError as exc:  # a data.path that does not exist: one error now, not one per run
-            raise ConfigError(str(exc)) from exc
+        ensure_dataset(load_config(run_overrides(run, preset, extra)), log)
         log(f"collected in {(time.time() - start) / 60:.1f} min, before the runs (in no run's wall time)")
-    return list(missing)
 
 
 def _by_task(runs: list[Run]) -> dict[str, list[Run]]:
