@@ -69,6 +69,24 @@ def test_a_seed_range_plans_those_seeds_and_its_folder_reports_them_with_the_see
     assert "`python -m crl.bench suite=ablation seeds=3 preset=cpu cells=stable_crl,no_layernorm" in md
 
 
+def test_a_later_seed_range_run_into_a_new_folder_reports_only_its_seeds_under_its_own_command(tmp_path):
+    """`seeds=4:5` into an empty out=: the table is that seed's two runs under `seeds=4:5`, not 2 of seeds 0-4's
+    10 under `seeds=5`."""
+    suite, folder = SUITES["ablation"], tmp_path / "ablation"
+    runs = plan(suite, "cpu", seed_range("4:5"), tmp_path, cells=("stable_crl", "no_layernorm"))
+    claim_folder(folder, {"suite": "ablation", "preset": "cpu", "overrides": []}, overwrite=False)
+    record_grid(folder, runs)
+    assert json.loads((folder / "suite.json").read_text())["grids"] == [
+        {"tasks": ["drawer"], "cells": ["stable_crl", "no_layernorm"], "seeds": 5, "first": 4}]
+    for run, success in zip(runs, (0.7, 0.3), strict=True):
+        _finished(run, success, success, success, 0.34, [])
+    reported = reported_runs(suite, "cpu", tmp_path, [])  # report=true: the recorded grid and the finished runs
+    assert reported == runs
+    aggregate(suite, reported, folder)
+    assert ("`python -m crl.bench suite=ablation seeds=4:5 preset=cpu cells=stable_crl,no_layernorm out=<dir>` "
+            "(preset `cpu`: `experiment=default`): 2 of its 2 runs finished") in (folder / "results.md").read_text()
+
+
 def test_pixel_only_cells_are_left_out_of_the_state_preset_and_cells_can_be_chosen(tmp_path):
     ablation = SUITES["ablation"]
     image_only = {c.name for c in ablation.cells if IMAGE_ONLY in c.tags}
@@ -246,6 +264,78 @@ def test_report_true_rewrites_a_suites_table_from_its_finished_runs_and_starts_n
     assert not (tmp_path / "ablation").exists()
     assert main(["suite=speed", f"out={tmp_path}", "report=true"]) == 2  # a timing benchmark has no table
     assert "report: report=true redraws an experiment suite's table; suite=speed" in capsys.readouterr().err
+
+
+def _ablation_folder(out, seeds, successes):
+    """An ablation folder of the stable_crl and no_layernorm cells, `seeds` finished with `successes` in order."""
+    suite, folder = SUITES["ablation"], out / "ablation"
+    runs = plan(suite, "cpu", seeds, out, cells=("stable_crl", "no_layernorm"))
+    claim_folder(folder, {"suite": "ablation", "preset": "cpu", "overrides": []}, overwrite=False)
+    record_grid(folder, runs)
+    for run, success in zip(runs, successes, strict=True):
+        _finished(run, success, success, success, 0.34, [0.8])
+    return suite, folder, runs
+
+
+def test_merge_adds_an_earlier_tables_rows_to_the_folders_and_quotes_that_tables_account(tmp_path, capsys):
+    """Seeds 0-1 ran on a machine since lost, only their results.csv and results.md kept; seed 2 ran into a new
+    folder: `report=true merge=<that results.csv>` reports seeds 0-2 as one table."""
+    from crl.bench import main
+
+    suite, lost, lost_runs = _ablation_folder(tmp_path / "lost", 2, (0.7, 0.3, 0.5, 0.5))
+    aggregate(suite, lost_runs, lost)
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    for name in ("results.csv", "results.md"):
+        (kept / name).write_text((lost / name).read_text())
+    _, folder, _ = _ablation_folder(tmp_path / "new", seed_range("2:3"), (0.9, 0.1))
+
+    assert main(["suite=ablation", f"out={tmp_path / 'new'}", "report=true", f"merge={kept / 'results.csv'}"]) == 0
+    assert capsys.readouterr().out.startswith(f"6 finished runs (4 of them from {kept / 'results.csv'}); results:")
+    with (folder / "results.csv").open() as f:
+        assert [(r["cell"], r["seed"], r["success"]) for r in csv.DictReader(f)] == [
+            ("stable_crl", "0", "0.7"), ("no_layernorm", "0", "0.3"), ("stable_crl", "1", "0.5"),
+            ("no_layernorm", "1", "0.5"), ("stable_crl", "2", "0.9"), ("no_layernorm", "2", "0.1")]
+    md = (folder / "results.md").read_text()
+    assert "| stable_crl | 0.70 ± 0.20 | 0.70 | 0.70 | 0.34 | 0.800 |" in md  # (0.7, 0.5, 0.9): mean 0.7, std 0.2
+    assert "| no_layernorm | 0.30 ± 0.20 |" in md
+    assert ("`python -m crl.bench suite=ablation seeds=2:3 preset=cpu cells=stable_crl,no_layernorm out=<dir>` "
+            "(preset `cpu`: `experiment=default`): 2 of its 2 runs finished. The table adds 4 rows of "
+            f"`{kept / 'results.csv'}` (seeds 0, 1 of stable_crl and no_layernorm), runs whose folders are not in "
+            "this one, so its learning curves are this folder's runs alone; that table's account of them: "
+            "`python -m crl.bench suite=ablation seeds=2 preset=cpu cells=stable_crl,no_layernorm out=<dir>`") in md
+
+
+def test_merge_refuses_a_run_both_tables_report_and_a_row_it_cannot_read_and_writes_nothing(tmp_path, capsys):
+    from crl.bench import main
+
+    suite, folder, runs = _ablation_folder(tmp_path, 1, (0.7, 0.3))
+    aggregate(suite, runs, folder)
+    table = folder / "results.md"
+    before = table.read_text()
+    earlier = tmp_path / "earlier.csv"
+    header = "task,cell,seed,step,success,success_close,success_open,random,binary_accuracy,wall_min\n"
+    for rows, message in [
+            ("drawer,stable_crl,0,30,0.7,0.7,0.7,0.34,0.8,1.0\n",
+             f"merge: {earlier} reports drawer's stable_crl seed 0, which has finished in this folder too"),
+            ("drawer,stable_crl,1,30,0.7,,,0.34,0.8,1.0\ndrawer,wider,1,30,0.5,,,0.34,0.8,1.0\n",
+             f"merge: {earlier} line 3: cell 'wider' is not one of the ablation suite's (stable_crl, "),
+            ("drawer,stable_crl,1,30,0.7,,,0.34,0.8,1.0\ndrawer,stable_crl,1,30,0.5,,,0.34,0.8,1.0\n",
+             f"merge: {earlier} line 3: drawer's stable_crl seed 1 is reported on an earlier line too"),
+            ("reach,stable_crl,1,30,0.7,,,0.34,0.8,1.0\n",
+             f"merge: {earlier} line 2: task 'reach' is not one of the ablation suite's (drawer)"),
+            ("drawer,stable_crl,one,30,0.7,,,0.34,0.8,1.0\n",
+             f"merge: {earlier} line 2: column seed is 'one' (expected an integer)"),
+            ("", f"merge: {earlier} holds no rows")]:
+        earlier.write_text(header + rows)
+        assert main(["suite=ablation", f"out={tmp_path}", "report=true", f"merge={earlier}"]) == 2
+        assert message in capsys.readouterr().err
+        assert table.read_text() == before
+    earlier.write_text("task,cell,success\n")
+    assert main(["suite=ablation", f"out={tmp_path}", "report=true", f"merge={earlier}"]) == 2
+    assert f"merge: {earlier} has no column seed, step, random, binary_accuracy, wall_min" in capsys.readouterr().err
+    assert main(["suite=ablation", f"out={tmp_path}", f"merge={earlier}"]) == 2  # it adds to report=true's table
+    assert "merge: merge= adds an earlier results.csv's rows to the table that report=true" in capsys.readouterr().err
 
 
 def test_each_claim_of_the_paper_is_checked_against_the_seed_spread_with_welchs_p_beside_it():

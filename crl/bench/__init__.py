@@ -16,7 +16,8 @@
         `seeds=n` runs seeds 0 to n-1 and `seeds=first:stop` seeds first to stop-1 (to split the seeds over
         machines, whose run folders then go into one out=);
         `report=true` only rewrites the table and figures from the runs finished in out= (suite= and out= alone
-        are read; preset and grid come from the folder), starting nothing
+        are read; preset and grid come from the folder), starting nothing; with `merge=<results.csv>` an earlier
+        table's rows join them (runs whose folders are gone: another machine's, a lost disk's)
 
 `overrides` are `crl.train`'s (`experiment=`, `perf=fast`, `algo.mlp_width=1024`, ...). Keys of the benchmark itself:
 `bench.steps` (timed steps, default 20), `bench.warmup` (default 5), `bench.action_dim` (default 5),
@@ -43,6 +44,7 @@ def _bench_args() -> dict:
             "seeds": Arg(str, "3"), "preset": Arg(str, "cpu", choices=tuple(PRESETS)),
             "out": Arg(Path, Path("bench-out")), "tasks": Arg(str, None), "cells": Arg(str, None),
             "overwrite": Arg(bool, False), "jobs": Arg(int, 1, min=1), "report": Arg(bool, False),
+            "merge": Arg(Path, None),
             "bench.steps": Arg(int, None, min=1), "bench.warmup": Arg(int, 5, min=0),
             "bench.action_dim": Arg(int, 5, min=1), "bench.repeats": Arg(int, 500, min=1),
             "bench.out": Arg(Path, None), "bench.grid": Arg(str, "full")}
@@ -143,12 +145,17 @@ def main(argv: list[str] | None = None) -> int:
         if own["report"] and suite in TIMING_SUITES:
             raise UsageError(f"report: report=true redraws an experiment suite's table; suite={suite} is a timing "
                              "benchmark (give suite=comparison, ablation, ...)")
+        if own["merge"] and not own["report"]:
+            raise UsageError("merge: merge= adds an earlier results.csv's rows to the table that report=true "
+                             "rewrites; give report=true with it")
         if suite not in TIMING_SUITES:
             outputs = f"results: {own['out'] / suite}/results.md, results.csv, {suite}.png, {suite}-curves.png"
             if own["report"]:
                 from crl.bench.report import report_suite
 
-                print(f"{len(report_suite(suite, own['out'])['rows'])} finished runs; {outputs}")
+                result = report_suite(suite, own["out"], own["merge"])
+                print(f"{len(result['rows'])} finished runs" + (f" ({result['merged']} of them from "
+                      f"{own['merge']})" if own["merge"] else "") + f"; {outputs}")
                 return 0
             from crl.bench.runner import run_suite
             from crl.bench.suites import seed_range, split_names

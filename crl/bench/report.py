@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import shlex
+from functools import partial
 from pathlib import Path
 
 from crl.bench.suites import PRESETS, TRAINED_IN, WALL_TIME, Claim, Run, Suite, plan, suite_named, whose
@@ -16,9 +17,17 @@ from crl.config import ConfigError
 
 # ------------------------------------------------------------------------------------------ the grid reported
 def grid_of(runs: list[Run]) -> dict:
-    """The tasks, cells and number of seeds a command's runs span, as `suite.json` records them."""
+    """The tasks, cells and seeds a command's runs span, as `suite.json` records them: `seeds` is one past the last
+    seed and `first`, kept only where it is not 0, the first (a `seeds=first:stop` command)."""
+    seeds = sorted({r.seed for r in runs})
     return {"tasks": list(dict.fromkeys(r.task for r in runs)), "cells": list(dict.fromkeys(r.cell.name for r in runs)),
-            "seeds": max((r.seed + 1 for r in runs), default=0)}
+            "seeds": seeds[-1] + 1 if seeds else 0, **({"first": seeds[0]} if seeds and seeds[0] else {})}
+
+
+def _seeds_spanned(grids: list[dict]) -> range:
+    """The seeds from the first grid's first to the last grid's last: the smallest range holding every grid's."""
+    spanning = [g for g in grids if g["seeds"]]
+    return range(min((g.get("first", 0) for g in spanning), default=0), max((g["seeds"] for g in spanning), default=0))
 
 
 def record_grid(folder: Path, runs: list[Run]) -> None:
@@ -50,7 +59,7 @@ def reported_runs(suite: Suite, preset: str, out: Path, runs: list[Run]) -> list
     asked = [*_recorded_grids(suite, out), grid_of(runs)]
     every = plan(suite, preset, max(most, *(g["seeds"] for g in asked)), out)
     grids = [*asked, grid_of([r for r in every if r.folder in finished])]
-    return plan(suite, preset, max(g["seeds"] for g in grids), out,
+    return plan(suite, preset, _seeds_spanned(grids), out,
                 tuple(dict.fromkeys(t for g in grids for t in g["tasks"])),
                 tuple(dict.fromkeys(c for g in grids for c in g["cells"])))
 
@@ -107,6 +116,91 @@ def _attempt_commits(trainer: Path) -> tuple[str | None, list[str]]:
     return (commit(first) if first else None), [c for path in resumes if (c := commit(path))]
 
 
+# ------------------------------------------------------------------------------------- an earlier table merged
+# results.csv's columns, before and after one `success_<group>` column per goal group: written by `aggregate`,
+# read back by `rows_from_table`
+CSV_LEADING = ("task", "cell", "seed", "step", "success")
+CSV_TRAILING = ("random", "binary_accuracy", "wall_min")
+
+
+def rows_from_table(path: Path, suite: Suite) -> list[dict]:
+    """An earlier `results.csv` of the suite as rows like `read_run`'s, without learning curves: so that runs whose
+    folders are gone (another machine's, a lost disk's) are reported beside the folder's own (`merge=`). A row
+    the suite cannot hold is one error naming the file, its line and the column."""
+    if not path.is_file():
+        raise ConfigError(f"merge: {path} is not a file (expected a results.csv that a {suite.name} suite wrote)")
+    cells = {c.name: c for c in suite.cells}
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in (*CSV_LEADING, *CSV_TRAILING) if c not in (reader.fieldnames or ())]
+        if missing:
+            raise ConfigError(f"merge: {path} has no column {', '.join(missing)} (expected a results.csv that "
+                              f"a {suite.name} suite wrote)")
+        groups = [c[len("success_"):] for c in reader.fieldnames if c.startswith("success_")]
+        rows, seen = [], set()
+        for line, r in enumerate(reader, start=2):
+            number = partial(_number_in, path, line, r)
+            if r["task"] not in suite.tasks or r["cell"] not in cells:
+                wrong, valid = ("task", suite.tasks) if r["task"] not in suite.tasks else ("cell", tuple(cells))
+                raise ConfigError(f"merge: {path} line {line}: {wrong} {r[wrong]!r} is not one of the {suite.name} "
+                                  f"suite's ({', '.join(valid)})")
+            rows.append({"task": r["task"], "cell": r["cell"], "seed": number("seed", int, required=True),
+                         "x": cells[r["cell"]].x, "success": number("success", required=True),
+                         "step": number("step", int), "trained_in": None, "random": number("random"),
+                         "groups": {g: v for g in groups if (v := number(f"success_{g}")) is not None},
+                         "curves": {"success": [], "binary_accuracy": []}, "wall_min": number("wall_min"),
+                         "jobs": 1, "commit": None, "resumed_at": [],
+                         "binary_accuracy": number("binary_accuracy")})
+            if (run := (r["task"], r["cell"], rows[-1]["seed"])) in seen:
+                raise ConfigError(f"merge: {path} line {line}: {r['task']}'s {r['cell']} seed {r['seed']} is "
+                                  "reported on an earlier line too (expected one row per run)")
+            seen.add(run)
+    if not rows:
+        raise ConfigError(f"merge: {path} holds no rows (expected a results.csv with finished runs)")
+    return rows
+
+
+def _number_in(path: Path, line: int, row: dict, column: str, cast=float, required: bool = False):
+    """One cell of a merged results.csv as a number (None where empty and not required), or one error naming it."""
+    text = row.get(column) or ""
+    if not text and not required:
+        return None
+    try:
+        return cast(text)
+    except ValueError:
+        raise ConfigError(f"merge: {path} line {line}: column {column} is {text!r} (expected "
+                          f"{'an integer' if cast is int else 'a number'})") from None
+
+
+def _merged(suite: Suite, own: list[dict], earlier: list[dict], merge: Path | None) -> list[dict]:
+    """The folder's rows and an earlier table's, in the plan's order (seed, task, cell); a run both report is
+    refused, as the table cannot tell which to keep."""
+    if not earlier:
+        return own
+    mine = {(r["task"], r["cell"], r["seed"]) for r in own}
+    if clash := sorted(k for k in ((r["task"], r["cell"], r["seed"]) for r in earlier) if k in mine):
+        task, cell, seed = clash[0]
+        raise ConfigError(f"merge: {merge} reports {task}'s {cell} seed {seed}, which has finished in this folder "
+                          f"too ({len(clash)} such run(s)); merge a table of other runs, or remove those rows")
+    tasks = {t: i for i, t in enumerate(dict.fromkeys(r["task"] for r in [*own, *earlier]))}
+    cells = {c.name: i for i, c in enumerate(suite.cells)}
+    return sorted([*earlier, *own], key=lambda r: (r["seed"], tasks[r["task"]], cells[r["cell"]]))
+
+
+def _merge_provenance(merge: Path, earlier: list[dict]) -> str:
+    """The provenance's sentence on merged rows: which they are, where from, and that table's own account of how
+    they were run (its results.md's provenance paragraph, where it lies beside the file)."""
+    cells = list(dict.fromkeys(r["cell"] for r in earlier))
+    seeds = sorted({r["seed"] for r in earlier})
+    text = (f"The table adds {len(earlier)} rows of `{merge}` (seeds {', '.join(map(str, seeds))} of {_and(cells)}), "
+            "runs whose folders are not in this one, so its learning curves are this folder's runs alone")
+    earlier_md = merge.parent / "results.md"
+    paragraphs = earlier_md.read_text().split("\n\n") if earlier_md.is_file() else []
+    if len(paragraphs) > 1 and paragraphs[0].startswith("# ") and paragraphs[1].strip() != SUCCESS_NOTE:
+        return f"{text}; that table's account of them: {paragraphs[1].strip()}"
+    return text + "."
+
+
 def _task_random(run: Run) -> dict:
     """The random policy's report on the run's task, from the suite's one evaluation of it ({} if none)."""
     path = run.folder.parents[1] / "random" / "eval.json"
@@ -119,16 +213,18 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
     return mean, std
 
 
-def aggregate(suite: Suite, runs: list[Run], folder: Path) -> dict:
+def aggregate(suite: Suite, runs: list[Run], folder: Path, merge: Path | None = None) -> dict:
     """results.csv (one row per finished run), results.md (mean ± std over seeds per task and cell, per goal
-    group, random beside it) and the figures, from the finished runs."""
-    rows = [r for r in (read_run(run) for run in runs) if r is not None]
+    group, random beside it) and the figures, from the finished runs; with `merge`, an earlier results.csv whose
+    rows join them (`rows_from_table`)."""
+    own = [r for r in (read_run(run) for run in runs) if r is not None]
+    earlier = rows_from_table(merge, suite) if merge else []
+    rows = _merged(suite, own, earlier, merge)
     folder.mkdir(parents=True, exist_ok=True)
     groups = sorted({g for r in rows for g in r["groups"]})
     with (folder / "results.csv").open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["task", "cell", "seed", "step", "success", *[f"success_{g}" for g in groups], "random",
-                         "binary_accuracy", "wall_min"])
+        writer.writerow([*CSV_LEADING, *[f"success_{g}" for g in groups], *CSV_TRAILING])
         for r in rows:
             writer.writerow([r["task"], r["cell"], r["seed"], r["step"], r["success"],
                              *[r["groups"].get(g, "") for g in groups], r["random"] if r["random"] is not None else "",
@@ -136,12 +232,13 @@ def aggregate(suite: Suite, runs: list[Run], folder: Path) -> dict:
                              "" if r["wall_min"] is None else round(r["wall_min"], 2)])
     table = summarise(rows, suite)
     setting = json.loads((folder / "suite.json").read_text()) if (folder / "suite.json").is_file() else None
-    (folder / "results.md").write_text(results_markdown(suite, table, groups, setting, rows, runs))
+    (folder / "results.md").write_text(results_markdown(suite, table, groups, setting, own, runs,
+                                                        _merge_provenance(merge, earlier) if merge else ""))
     if rows:
         from crl.plots import suite_figures
 
         suite_figures(suite, table, rows, folder)
-    return {"rows": rows, "table": table}
+    return {"rows": rows, "table": table, "merged": len(earlier)}
 
 
 def summarise(rows: list[dict], suite: Suite) -> list[dict]:
@@ -165,17 +262,18 @@ def summarise(rows: list[dict], suite: Suite) -> list[dict]:
     return out
 
 
-def report_suite(name: str, out: Path) -> dict:
+def report_suite(name: str, out: Path, merge: Path | None = None) -> dict:
     """Rewrite a suite folder's table and figures from the runs finished there, starting nothing: to read a
     suite a command is still running (its table is otherwise rewritten only as each run ends) or one stopped
-    part-way, or to redraw it after this code changed. The preset and grid come from the folder's `suite.json`."""
+    part-way, or to redraw it after this code changed. The preset and grid come from the folder's `suite.json`.
+    `merge`: an earlier results.csv of the suite whose rows join the table (`rows_from_table`)."""
     suite, folder = suite_named(name), out / name
     record = folder / "suite.json"
     if not record.is_file():
         raise ConfigError(f"out: {folder} holds no suite.json, so no {name} suite has run into {out}; nothing to "
                           "report")
     setting = json.loads(record.read_text())
-    return aggregate(suite, reported_runs(suite, setting["preset"], out, []), folder)
+    return aggregate(suite, reported_runs(suite, setting["preset"], out, []), folder, merge)
 
 
 def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) -> str:
@@ -187,7 +285,7 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
     offered = plan(suite, preset, 1, Path("."))  # every task and cell the preset runs: no restriction to name
     restrict = ([f"tasks={','.join(tasks)}"] if set(tasks) != {r.task for r in offered} else []) + (
         [f"cells={','.join(cells)}"] if set(cells) != {r.cell.name for r in offered} else [])
-    command = shlex.join(["python", "-m", "crl.bench", f"suite={suite.name}", f"seeds={len({r.seed for r in runs})}",
+    command = shlex.join(["python", "-m", "crl.bench", f"suite={suite.name}", f"seeds={_seeds_argument(runs)}",
                           f"preset={preset}", *restrict, *setting.get("overrides", [])])  # quoted where needed
     commits = sorted({r["commit"][:7] for r in rows if r.get("commit")})
     resumed = sorted({c[:7] for r in rows for c in r.get("resumed_at", ())} - set(commits))
@@ -208,6 +306,12 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
             + (f" and resumed at {', '.join(resumed)}" if resumed else "")
             + (f"; up to {most} runs side by side (`jobs={most}`), each on its share of the cores" if most > 1 else "")
             + "." + shared)
+
+
+def _seeds_argument(runs: list[Run]) -> str:
+    """The `seeds=` value that plans these runs' seeds: `n` for seeds 0 to n-1, `first:stop` for a later range."""
+    seeds = _seeds_spanned([grid_of(runs)])
+    return f"{seeds.start}:{seeds.stop}" if seeds.start else str(seeds.stop)
 
 
 def _borrowing(suite: Suite, task: str, cell: str, trainer: Path) -> tuple[str, str]:
@@ -266,16 +370,21 @@ def _success_text(row: dict) -> str:
     return f"{row['mean']:.2f}" if row["n"] < 2 else f"{row['mean']:.2f} ± {row['std']:.2f}"
 
 
+SUCCESS_NOTE = ("Success at the final evaluation with sampled actions, mean ± std over seeds (n); random is a "
+                "uniform-random policy on the same goals; wall time is a run's mean, training and evaluation, summed "
+                "over its resumed attempts.")
+
+
 def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], setting: dict | None = None,
-                     rows: list[dict] = (), runs: list[Run] = ()) -> str:
+                     rows: list[dict] = (), runs: list[Run] = (), merged: str = "") -> str:
     """The suite's tables; with its setting and plan, first the command that reproduces it and how much of it has
-    finished."""
+    finished (`rows`: the folder's own), and `merged`, the sentence on an earlier table's rows joined to them."""
     lines = [f"# {suite.name}: {suite.description}", ""]
     if setting and rows and runs:
-        lines += [_provenance(suite, setting, rows, runs), ""]
-    lines += ["Success at the final evaluation with sampled actions, mean ± std over seeds (n); random is a "
-              "uniform-random policy on the same goals; wall time is a run's mean, training and evaluation, "
-              "summed over its resumed attempts.", ""]
+        lines += [_provenance(suite, setting, rows, runs) + (f" {merged}" if merged else ""), ""]
+    elif merged:
+        lines += [merged, ""]
+    lines += [SUCCESS_NOTE, ""]
     for task in dict.fromkeys(t["task"] for t in table):
         groups = [g for g in all_groups if any(g in t["groups"] for t in table if t["task"] == task)]
         lines += [f"## {task}", "",
