@@ -306,6 +306,17 @@ def test_merge_adds_an_earlier_tables_rows_to_the_folders_and_quotes_that_tables
             "`python -m crl.bench suite=ablation seeds=2 preset=cpu cells=stable_crl,no_layernorm out=<dir>`") in md
 
 
+
+def test_merge_names_each_cells_seeds_where_the_cells_of_the_earlier_table_have_different_seeds(tmp_path):
+    suite, folder, runs = _ablation_folder(tmp_path / "new", seed_range("2:3"), (0.9, 0.1))
+    earlier = tmp_path / "earlier.csv"
+    earlier.write_text("task,cell,seed,step,success,random,binary_accuracy,wall_min\n"
+                       "drawer,stable_crl,0,30,0.7,0.34,0.8,1.0\ndrawer,init=1e-4,0,30,0.6,0.34,0.7,1.0\n"
+                       "drawer,stable_crl,1,30,0.5,0.34,0.8,1.0\n")
+    aggregate(suite, runs, folder, earlier)
+    assert (f"The table adds 3 rows of `{earlier}` (seeds 0, 1 of stable_crl, seed 0 of init=1e-4), runs whose "
+            "folders are not in this one") in (folder / "results.md").read_text()
+
 def test_merge_refuses_a_run_both_tables_report_and_a_row_it_cannot_read_and_writes_nothing(tmp_path, capsys):
     from crl.bench import main
 

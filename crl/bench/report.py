@@ -190,10 +190,16 @@ def _merged(suite: Suite, own: list[dict], earlier: list[dict], merge: Path | No
 def _merge_provenance(merge: Path, earlier: list[dict]) -> str:
     """The provenance's sentence on merged rows: which they are, where from, and that table's own account of how
     they were run (its results.md's provenance paragraph, where it lies beside the file)."""
-    cells = list(dict.fromkeys(r["cell"] for r in earlier))
-    seeds = sorted({r["seed"] for r in earlier})
-    text = (f"The table adds {len(earlier)} rows of `{merge}` (seeds {', '.join(map(str, seeds))} of {_and(cells)}), "
-            "runs whose folders are not in this one, so its learning curves are this folder's runs alone")
+    seeds_of: dict[str, set[int]] = {}
+    for r in earlier:
+        seeds_of.setdefault(r["cell"], set()).add(r["seed"])
+    by_seeds: dict[tuple[int, ...], list[str]] = {}  # cells with the same seeds named together, in the file's order
+    for cell, seeds in seeds_of.items():
+        by_seeds.setdefault(tuple(sorted(seeds)), []).append(cell)
+    which = ", ".join(f"seed{'s' if len(s) > 1 else ''} {', '.join(map(str, s))} of {_and(cells)}"
+                      for s, cells in by_seeds.items())
+    text = (f"The table adds {len(earlier)} rows of `{merge}` ({which}), runs whose folders are not in this one, so "
+            "its learning curves are this folder's runs alone")
     earlier_md = merge.parent / "results.md"
     paragraphs = earlier_md.read_text().split("\n\n") if earlier_md.is_file() else []
     if len(paragraphs) > 1 and paragraphs[0].startswith("# ") and paragraphs[1].strip() != SUCCESS_NOTE:
