@@ -306,7 +306,6 @@ def test_merge_adds_an_earlier_tables_rows_to_the_folders_and_quotes_that_tables
             "`python -m crl.bench suite=ablation seeds=2 preset=cpu cells=stable_crl,no_layernorm out=<dir>`") in md
 
 
-
 def test_merge_names_each_cells_seeds_where_the_cells_of_the_earlier_table_have_different_seeds(tmp_path):
     suite, folder, runs = _ablation_folder(tmp_path / "new", seed_range("2:3"), (0.9, 0.1))
     earlier = tmp_path / "earlier.csv"
