@@ -124,7 +124,8 @@ CSV_TRAILING = ("random", "binary_accuracy", "wall_min")
 
 
 def rows_from_table(path: Path, suite: Suite) -> list[dict]:
-    """An earlier `results.csv` of the suite as rows like `read_run`'s, without learning curves: so that runs whose
+    """An earlier `results.csv` of the suite as rows like `read_run`'s, with what the table and figures read (no
+    learning curves; no commits or borrowing, which only the folder's own runs' provenance tells): so that runs whose
     folders are gone (another machine's, a lost disk's) are reported beside the folder's own (`merge=`). A row
     the suite cannot hold is one error naming the file, its line and the column."""
     if not path.is_file():
@@ -146,10 +147,9 @@ def rows_from_table(path: Path, suite: Suite) -> list[dict]:
                                   f"suite's ({', '.join(valid)})")
             rows.append({"task": r["task"], "cell": r["cell"], "seed": number("seed", int, required=True),
                          "x": cells[r["cell"]].x, "success": number("success", required=True),
-                         "step": number("step", int), "trained_in": None, "random": number("random"),
+                         "step": number("step", int), "random": number("random"),
                          "groups": {g: v for g in groups if (v := number(f"success_{g}")) is not None},
                          "curves": {"success": [], "binary_accuracy": []}, "wall_min": number("wall_min"),
-                         "jobs": 1, "commit": None, "resumed_at": [],
                          "binary_accuracy": number("binary_accuracy")})
             if (run := (r["task"], r["cell"], rows[-1]["seed"])) in seen:
                 raise ConfigError(f"merge: {path} line {line}: {r['task']}'s {r['cell']} seed {r['seed']} is "
@@ -232,10 +232,10 @@ def aggregate(suite: Suite, runs: list[Run], folder: Path, merge: Path | None = 
         writer = csv.writer(f)
         writer.writerow([*CSV_LEADING, *[f"success_{g}" for g in groups], *CSV_TRAILING])
         for r in rows:
-            writer.writerow([r["task"], r["cell"], r["seed"], r["step"], r["success"],
-                             *[r["groups"].get(g, "") for g in groups], r["random"] if r["random"] is not None else "",
-                             r["binary_accuracy"] if r["binary_accuracy"] is not None else "",
-                             "" if r["wall_min"] is None else round(r["wall_min"], 2)])
+            r = {**r, "wall_min": None if r["wall_min"] is None else round(r["wall_min"], 2)}
+            # csv writes None (no value: a group the run lacks, no random baseline) as an empty cell
+            writer.writerow([*(r[c] for c in CSV_LEADING), *(r["groups"].get(g) for g in groups),
+                             *(r[c] for c in CSV_TRAILING)])
     table = summarise(rows, suite)
     setting = json.loads((folder / "suite.json").read_text()) if (folder / "suite.json").is_file() else None
     (folder / "results.md").write_text(results_markdown(suite, table, groups, setting, own, runs,
@@ -316,8 +316,8 @@ def _provenance(suite: Suite, setting: dict, rows: list[dict], runs: list[Run]) 
 
 def _seeds_argument(runs: list[Run]) -> str:
     """The `seeds=` value that plans these runs' seeds: `n` for seeds 0 to n-1, `first:stop` for a later range."""
-    seeds = _seeds_spanned([grid_of(runs)])
-    return f"{seeds.start}:{seeds.stop}" if seeds.start else str(seeds.stop)
+    first, stop = min(r.seed for r in runs), max(r.seed for r in runs) + 1
+    return f"{first}:{stop}" if first else str(stop)
 
 
 def _borrowing(suite: Suite, task: str, cell: str, trainer: Path) -> tuple[str, str]:
