@@ -110,22 +110,31 @@ def test_a_conversion_killed_while_writing_then_rerun_equals_an_uninterrupted_on
                                             tmp_path)
 
 
-def _train(smoke_args, run, max_steps):
+def _train(dataset, run):
     # Checkpoints of some 100 MB (wide MLPs and their Adam moments), so that a kill can land inside a write.
-    return [sys.executable, "-m", "crl.train",
-            *[a for a in smoke_args if not a.startswith(("run_dir=", "logger="))], f"run_dir={run}", "logger=none",
-            "algo.mlp_width=1024", "algo.mlp_depth=2", f"trainer.max_steps={max_steps}", "trainer.val_every=6",
+    return [sys.executable, "-m", "crl.train", "experiment=smoke", f"data.path={dataset}", f"run_dir={run}",
+            "logger=none", "algo.mlp_width=1024", "algo.mlp_depth=2", "trainer.max_steps=60", "trainer.val_every=6",
             "trainer.log_every=2", "eval.num_goals=2", "eval.videos=0", "eval.random_baseline=false"]
 
 
+@pytest.fixture(scope="module")
+def uninterrupted_run(reach_dataset, tmp_path_factory):
+    """The training of `_train` run once without interruption: what every killed-and-rerun training must equal."""
+    clean = tmp_path_factory.mktemp("uninterrupted") / "run"
+    done = subprocess.run(_train(reach_dataset, clean), env=ENV, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return clean
+
+
 @pytest.mark.parametrize("when", ["during a checkpoint write", "between checkpoints"])
-def test_training_killed_then_the_same_command_again_equals_an_uninterrupted_run(smoke_args, tmp_path, when):
+def test_training_killed_then_the_same_command_again_equals_an_uninterrupted_run(reach_dataset, uninterrupted_run,
+                                                                                 tmp_path, when):
     import json
 
     import torch
 
-    killed, clean = tmp_path / "killed", tmp_path / "clean"
-    command = _train(smoke_args, killed, max_steps=60)
+    killed, clean = tmp_path / "killed", uninterrupted_run
+    command = _train(reach_dataset, killed)
     process = subprocess.Popen(command, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ckpts, deadline = killed / "checkpoints", time.time() + 300
     writing = (lambda: any(_size(f) > 0 for f in ckpts.glob(".tmp-last.ckpt-*"))) if when.startswith("during") \
@@ -139,7 +148,6 @@ def test_training_killed_then_the_same_command_again_equals_an_uninterrupted_run
     again = subprocess.run(command, env=ENV, capture_output=True, text=True)  # the very same command
     assert again.returncode == 0, again.stderr[-2000:]
     assert f"resuming the run in {killed}" in again.stdout
-    assert subprocess.run(_train(smoke_args, clean, max_steps=60), env=ENV, capture_output=True).returncode == 0
     a, b = (torch.load(run / "checkpoints" / "last.ckpt", weights_only=True) for run in (killed, clean))
     assert a["global_step"] == b["global_step"] == 60
     for key in b["state_dict"]:  # resume is exact: same batches, augmentation, noise and optimiser state
