@@ -316,6 +316,7 @@ def test_merge_names_each_cells_seeds_where_the_cells_of_the_earlier_table_have_
     assert (f"The table adds 3 rows of `{earlier}` (seeds 0, 1 of stable_crl, seed 0 of init=1e-4), runs whose "
             "folders are not in this one") in (folder / "results.md").read_text()
 
+
 def test_merge_refuses_a_run_both_tables_report_and_a_row_it_cannot_read_and_writes_nothing(tmp_path, capsys):
     from crl.bench import main
 
