@@ -1,0 +1,66 @@
+"""Closed-loop probe of state-based `drawer` policies: where an evaluation says only that a goal failed, say how.
+
+For each run folder, the policy of `checkpoints/last.ckpt` is rolled out on the evaluation's goals with the
+evaluation's seeds and sampled actions (so its final successes equal `eval.json`'s), and the probe prints: the share
+of goals whose success test holds at any step and at the final step, the median step of the first success, the
+share of steps inside the threshold after it, how far the drawer moved, and the end effector's closest approach to
+the drawer handle (median over goals). Used for the paper-sized-dataset diagnosis in docs/results.md:
+
+    python tools/drawer_probe.py runs/a runs/b --goals 50
+"""
+import argparse
+
+import numpy as np
+
+from crl.config import load_config
+from crl.evaluate import goal_rng
+from crl.policy import load_policy
+from crl.tasks import load_task
+from tasks.tabletop.scene import handle_position
+
+EE, DRAWER = slice(0, 3), 5  # in the 12-D state: end effector (3), yaw, gripper, drawer opening, block, cube
+
+
+def probe(run_dir: str, env, goals: int, horizon: int, seed: int = 0) -> str:
+    policy = load_policy(f"{run_dir}/checkpoints/last.ckpt", sample=True)
+    policy.reset(seed)
+    ever, final, first, held, moved, reach = [], [], [], [], [], []
+    for k in range(goals):
+        obs, _ = env.reset(seed=seed + k, options={"goal_index": k})
+        rngs, start, hits, near = [goal_rng(seed, k)], obs["state"][DRAWER], [], []
+        for _ in range(horizon):
+            action = policy.select_action(obs["state"][None], obs["goal_state"][None], rngs=rngs)[0]
+            obs, _, terminated, truncated, info = env.step(action)
+            hits.append(info["success"])
+            near.append(np.linalg.norm(obs["state"][EE] - handle_position(obs["state"][DRAWER])))
+            if terminated or truncated:
+                break
+        hits = np.array(hits)
+        ever.append(hits.any())
+        final.append(hits[-1])
+        if hits.any():
+            first.append(np.argmax(hits))
+            held.append(hits[first[-1]:].mean())
+        moved.append(abs(obs["state"][DRAWER] - start))
+        reach.append(min(near))
+    return (f"{run_dir}: {goals} goals; success at any step {np.mean(ever):.2f}, at the final step "
+            f"{np.mean(final):.2f}; "
+            f"first success at step {np.median(first) if first else float('nan'):.0f} (median), "
+            f"{np.mean(held) if held else float('nan'):.2f} of the steps after it inside the threshold; drawer moved "
+            f"{np.mean(moved):.3f} m (mean); end effector's closest approach to the handle {np.median(reach):.3f} m "
+            f"(median)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", help="run folders of state-based drawer trainings")
+    parser.add_argument("--goals", type=int, default=50)
+    args = parser.parse_args()
+    cfg = load_config(["experiment=state", "task=drawer"])
+    env = load_task(cfg.task).make_env(cfg.task)
+    for run in args.runs:
+        print(probe(run, env, args.goals, cfg.task.horizon), flush=True)
+
+
+if __name__ == "__main__":
+    main()
