@@ -23,24 +23,23 @@ def load_module(run_dir: str):
     ckpt = load_checkpoint(f"{run_dir}/checkpoints/last.ckpt")
     hp = ckpt["hyper_parameters"]
     module = module_class(hp["config"]["algo"]["method"])(**hp).eval()
-    module.load_state_dict(ckpt["state_dict"], strict=False)  # a TD run's target critic may be absent (MC)
+    module.load_state_dict(ckpt["state_dict"])
     return module
 
 
 @torch.no_grad()
 def probe(module, batch: dict[str, torch.Tensor]) -> str:
     obs, action, goal, critic = batch["observation"], batch["action"], batch["goal"], module.critic
-    obs_features = critic.encode(obs)
+    obs_features, psi = critic.encode(obs), critic.psi_from_features(critic.encode(goal))  # encoded once
 
-    def q(actions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        phi = critic.phi_from_features(obs_features, actions)
-        return critic.paired_logits(phi, critic.psi_from_features(critic.encode(goals))).min(-1).values
+    def q(actions: torch.Tensor, goal_psi: torch.Tensor = psi) -> torch.Tensor:
+        return critic.paired_logits(critic.phi_from_features(obs_features, actions), goal_psi).min(-1).values
 
-    q_data, q_other_action, q_other_goal = q(action, goal), q(action.roll(1, 0), goal), q(action, goal.roll(1, 0))
+    q_data, q_other_action, q_other_goal = q(action), q(action.roll(1, 0)), q(action, psi.roll(1, 0))
     mean = module.actor(obs, goal)
     return (f"P[Q(a) > Q(a_other)] {(q_data > q_other_action).float().mean():.3f}, "
             f"P[Q(g) > Q(g_other)] {(q_data > q_other_goal).float().mean():.3f}; mean Q: data {q_data.mean():.2f}, "
-            f"actor {q(mean, goal).mean():.2f}, other action {q_other_action.mean():.2f}; "
+            f"actor {q(mean).mean():.2f}, other action {q_other_action.mean():.2f}; "
             f"|actor mean - a|^2 {((mean - action) ** 2).sum(-1).mean():.3f}")
 
 
