@@ -16,9 +16,6 @@ from crl.config import load_config
 from crl.evaluate import goal_rng
 from crl.policy import load_policy
 from crl.tasks import load_task
-from tasks.tabletop.scene import handle_position
-
-EE, DRAWER = slice(0, 3), 5  # in the 12-D state: end effector (3), yaw, gripper, drawer opening, block, cube
 
 
 def probe(run_dir: str, env, goals: int, horizon: int, seed: int = 0) -> str:
@@ -27,12 +24,13 @@ def probe(run_dir: str, env, goals: int, horizon: int, seed: int = 0) -> str:
     ever, final, first, held, moved, reach = [], [], [], [], [], []
     for k in range(goals):
         obs, _ = env.reset(seed=seed + k, options={"goal_index": k})
-        rngs, start, hits, near = [goal_rng(seed, k)], obs["state"][DRAWER], [], []
+        rngs, start, hits, near = [goal_rng(seed, k)], env.state().drawer, [], []
         for _ in range(horizon):
             action = policy.select_action(obs["state"][None], obs["goal_state"][None], rngs=rngs)[0]
             obs, _, terminated, truncated, info = env.step(action)
             hits.append(info["success"])
-            near.append(np.linalg.norm(obs["state"][EE] - handle_position(obs["state"][DRAWER])))
+            scene = env.state()
+            near.append(np.linalg.norm(scene.ee - scene.handle))
             if terminated or truncated:
                 break
         hits = np.array(hits)
@@ -41,7 +39,7 @@ def probe(run_dir: str, env, goals: int, horizon: int, seed: int = 0) -> str:
         if hits.any():
             first.append(np.argmax(hits))
             held.append(hits[first[-1]:].mean())
-        moved.append(abs(obs["state"][DRAWER] - start))
+        moved.append(abs(env.state().drawer - start))
         reach.append(min(near))
     return (f"{run_dir}: {goals} goals; success at any step {np.mean(ever):.2f}, at the final step "
             f"{np.mean(final):.2f}; "
