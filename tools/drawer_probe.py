@@ -1,7 +1,8 @@
 """Closed-loop probe of state-based `drawer` policies: where an evaluation says only that a goal failed, say how.
 
-For each run folder, the policy of `checkpoints/last.ckpt` is rolled out on the evaluation's goals with the
-evaluation's seeds and sampled actions (so its final successes equal `eval.json`'s), and the probe prints: the share
+For each run folder, the policy of `checkpoints/last.ckpt` is rolled out on the evaluation's goals of the run's own
+task config, with its evaluation seed and sampled actions (so its final successes equal `eval.json`'s), and the
+probe prints: the share
 of goals whose success test holds at any step and at the final step, the median step of the first success, the
 share of steps inside the threshold after it, how far the drawer moved, and the end effector's closest approach to
 the drawer handle (median over goals). Used for the paper-sized-dataset diagnosis in docs/results.md:
@@ -12,14 +13,17 @@ import argparse
 
 import numpy as np
 
-from crl.config import load_config
-from crl.evaluate import goal_rng
+from crl.config import from_container
+from crl.evaluate import goal_rng, num_eval_goals
 from crl.policy import load_policy
 from crl.tasks import load_task
 
 
-def probe(run_dir: str, env, goals: int, horizon: int, seed: int = 0) -> str:
+def probe(run_dir: str, goals: int | None) -> str:
     policy = load_policy(f"{run_dir}/checkpoints/last.ckpt", sample=True)
+    cfg = from_container(policy.config)  # the task and seeds the run's own evaluation used
+    env, seed, horizon = load_task(cfg.task).make_env(cfg.task), cfg.eval.seed, cfg.task.horizon
+    goals = goals or num_eval_goals(cfg.task, cfg.eval)
     policy.reset(seed)
     ever, final, first, held, moved, reach = [], [], [], [], [], []
     for k in range(goals):
@@ -52,12 +56,10 @@ def probe(run_dir: str, env, goals: int, horizon: int, seed: int = 0) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders of state-based drawer trainings")
-    parser.add_argument("--goals", type=int, default=50)
+    parser.add_argument("--goals", type=int, default=None, help="default: as many as the run's evaluation")
     args = parser.parse_args()
-    cfg = load_config(["experiment=state", "task=drawer"])
-    env = load_task(cfg.task).make_env(cfg.task)
     for run in args.runs:
-        print(probe(run, env, args.goals, cfg.task.horizon), flush=True)
+        print(probe(run, args.goals), flush=True)
 
 
 if __name__ == "__main__":
