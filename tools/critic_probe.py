@@ -57,10 +57,13 @@ def main() -> None:
         f"episodes [0, {args.split})": np.arange(args.split), f"episodes [{args.split}, {n})": np.arange(args.split, n)}
     for run in args.runs:
         module = load_module(run)
+        data_cfg, obs = module.hparams["config"]["data"], module.hparams["config"]["task"]["obs"]
         for label, episodes in sets.items():
-            sampler = TransitionSampler(data.episode_bounds, episodes, "geometric", module.algo.discount)
+            # the relabelling and observations the run trained on
+            sampler = TransitionSampler(data.episode_bounds, episodes,
+                                        data_cfg["goal_sampling"], data_cfg["goal_discount"])
             indices = sampler.sample(np.random.default_rng(0), args.batch)
-            batch = module.prepare_batch(gather_batch(data, indices, "state"))
+            batch = module.prepare_batch(gather_batch(data, indices, obs, module.batch_fields))
             print(f"{run} {label}: {probe(module, batch)}", flush=True)
 
 
