@@ -14,9 +14,7 @@ import torch
 
 from crl.data.format import open_dataset
 from crl.policy import load_policy
-from tasks.tabletop.scene import SceneState, handle_position
-
-DRAWER = 5  # index of the drawer opening in the tabletop state vector (SceneState.vector)
+from tasks.tabletop.scene import SceneState
 
 
 def drawer_frames(path: str, min_move: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -24,14 +22,14 @@ def drawer_frames(path: str, min_move: float) -> tuple[np.ndarray, np.ndarray, n
     move the drawer by more than `min_move`; the goal of a frame is its episode's last frame."""
     data = open_dataset(path)
     states, actions, bounds = np.asarray(data.state), np.asarray(data.action), data.episode_bounds
+    scene = SceneState.from_vector
     frames, goals = [], []
     for start, end in zip(bounds[:-1], bounds[1:], strict=True):
-        if abs(states[end - 1, DRAWER] - states[start, DRAWER]) > min_move:
+        if abs(scene(states[end - 1]).drawer - scene(states[start]).drawer) > min_move:
             frames.append(np.arange(start, end - 1))
             goals.append(np.full(end - 1 - start, end - 1))
     frames, goals = np.concatenate(frames), np.concatenate(goals)
-    distance = np.array([np.linalg.norm((s := SceneState.from_vector(v)).ee - handle_position(s.drawer))
-                         for v in states[frames]])
+    distance = np.array([np.linalg.norm(s.ee - s.handle) for s in map(scene, states[frames])])
     return states[frames], states[goals], actions[frames], distance
 
 
