@@ -17,6 +17,7 @@ from crl.config import from_container
 from crl.evaluate import goal_rng, num_eval_goals
 from crl.policy import load_policy
 from crl.tasks import load_task
+from tasks.tabletop.scene import SceneState
 
 
 def probe(run_dir: str, goals: int | None) -> str:
@@ -25,16 +26,20 @@ def probe(run_dir: str, goals: int | None) -> str:
     env, seed, horizon = load_task(cfg.task).make_env(cfg.task), cfg.eval.seed, cfg.task.horizon
     goals = goals or num_eval_goals(cfg.task, cfg.eval)
     policy.reset(seed)
-    ever, final, first, held, moved, reach = [], [], [], [], [], []
+    ever, final, first, held, moved, reach, arm_near, arm_final, path = [], [], [], [], [], [], [], [], []
     for k in range(goals):
         obs, _ = env.reset(seed=seed + k, options={"goal_index": k})
-        rngs, start, hits, near = [goal_rng(seed, k)], env.state().drawer, [], []
+        goal_arm = SceneState.from_vector(obs["goal_state"]).ee
+        rngs, start, hits, near, to_goal_arm = [goal_rng(seed, k)], env.state().drawer, [], [], []
+        positions = [env.state().ee]
         for _ in range(horizon):
             action = policy.select_action(obs["state"][None], obs["goal_state"][None], rngs=rngs)[0]
             obs, _, terminated, truncated, info = env.step(action)
             hits.append(info["success"])
             scene = env.state()
             near.append(np.linalg.norm(scene.ee - scene.handle))
+            to_goal_arm.append(np.linalg.norm(scene.ee - goal_arm))
+            positions.append(scene.ee)
             if terminated or truncated:
                 break
         hits = np.array(hits)
@@ -45,12 +50,16 @@ def probe(run_dir: str, goals: int | None) -> str:
             held.append(hits[first[-1]:].mean())
         moved.append(abs(env.state().drawer - start))
         reach.append(min(near))
+        arm_near.append(min(to_goal_arm))
+        arm_final.append(to_goal_arm[-1])
+        path.append(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
     return (f"{run_dir}: {goals} goals; success at any step {np.mean(ever):.2f}, at the final step "
             f"{np.mean(final):.2f}; "
             f"first success at step {np.median(first) if first else float('nan'):.0f} (median), "
             f"{np.mean(held) if held else float('nan'):.2f} of the steps after it inside the threshold; drawer moved "
-            f"{np.mean(moved):.3f} m (mean); end effector's closest approach to the handle {np.median(reach):.3f} m "
-            f"(median)")
+            f"{np.mean(moved):.3f} m (mean); end effector's closest approach to the handle {np.median(reach):.3f} m, "
+            f"to the goal's end-effector position {np.median(arm_near):.3f} m, at the final step "
+            f"{np.median(arm_final):.3f} m from it, path {np.median(path):.2f} m (medians)")
 
 
 def main() -> None:
