@@ -19,6 +19,20 @@ from crl.policy import load_policy
 from crl.tasks import load_task
 from tasks.tabletop.scene import SceneState
 
+OVER_BAR = np.array([0.03, 0.06, 0.10])  # |x|, |y|, z of the end effector from the handle: low over the bar
+DRAWER_MOVING = 0.02  # m of travel from the start: the drawer has begun to move
+
+
+def bar_side(offsets: np.ndarray, opening: bool) -> str:
+    """Where the arm spends most of its steps over the handle bar, from its offsets to the handle (T, 3) before the
+    drawer moves: "needed" (behind the bar for an open goal, in front for a close goal), "other", or "never"
+    (never over the bar)."""
+    over = (np.abs(offsets[:, 0]) < OVER_BAR[0]) & (np.abs(offsets[:, 1]) < OVER_BAR[1]) & (offsets[:, 2] < OVER_BAR[2])
+    if not over.any():
+        return "never"
+    behind = (offsets[over, 1] > 0).mean()  # +y is towards the drawer: behind the bar
+    return "needed" if (behind if opening else 1 - behind) > 0.5 else "other"
+
 
 def probe(run_dir: str, goals: int | None) -> str:
     policy = load_policy(f"{run_dir}/checkpoints/last.ckpt", sample=True)
@@ -27,19 +41,22 @@ def probe(run_dir: str, goals: int | None) -> str:
     goals = goals or num_eval_goals(cfg.task, cfg.eval)
     policy.reset(seed)
     ever, final, first, held, moved, reach, arm_near, arm_final, path = [], [], [], [], [], [], [], [], []
+    sides: dict[str, list[tuple[str, bool]]] = {"open": [], "close": []}
     for k in range(goals):
         obs, _ = env.reset(seed=seed + k, options={"goal_index": k})
-        goal_arm = SceneState.from_vector(obs["goal_state"]).ee
+        goal = SceneState.from_vector(obs["goal_state"])
         rngs, start, hits, near, to_goal_arm = [goal_rng(seed, k)], env.state().drawer, [], [], []
-        positions = [env.state().ee]
+        positions, waiting = [env.state().ee], [env.state().ee - env.state().handle]
         for _ in range(horizon):
             action = policy.select_action(obs["state"][None], obs["goal_state"][None], rngs=rngs)[0]
             obs, _, terminated, truncated, info = env.step(action)
             hits.append(info["success"])
             scene = env.state()
             near.append(np.linalg.norm(scene.ee - scene.handle))
-            to_goal_arm.append(np.linalg.norm(scene.ee - goal_arm))
+            to_goal_arm.append(np.linalg.norm(scene.ee - goal.ee))
             positions.append(scene.ee)
+            if abs(scene.drawer - start) < DRAWER_MOVING and len(waiting) == len(positions) - 1:
+                waiting.append(scene.ee - scene.handle)
             if terminated or truncated:
                 break
         hits = np.array(hits)
@@ -53,13 +70,25 @@ def probe(run_dir: str, goals: int | None) -> str:
         arm_near.append(min(to_goal_arm))
         arm_final.append(to_goal_arm[-1])
         path.append(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
+        opening = goal.drawer > start
+        sides["open" if opening else "close"].append((bar_side(np.array(waiting), opening), bool(hits[-1])))
     return (f"{run_dir}: {goals} goals; success at any step {np.mean(ever):.2f}, at the final step "
             f"{np.mean(final):.2f}; "
             f"first success at step {np.median(first) if first else float('nan'):.0f} (median), "
             f"{np.mean(held) if held else float('nan'):.2f} of the steps after it inside the threshold; drawer moved "
             f"{np.mean(moved):.3f} m (mean); end effector's closest approach to the handle {np.median(reach):.3f} m, "
             f"to the goal's end-effector position {np.median(arm_near):.3f} m, at the final step "
-            f"{np.median(arm_final):.3f} m from it, path {np.median(path):.2f} m (medians)")
+            f"{np.median(arm_final):.3f} m from it, path {np.median(path):.2f} m (medians); before the drawer moves, "
+            f"over the bar on the side the goal needs / the other side / never: " + side_counts(sides))
+
+
+def side_counts(sides: dict[str, list[tuple[str, bool]]]) -> str:
+    parts = []
+    for kind, rows in sides.items():
+        for label, reached in (("reached", True), ("failed", False)):
+            found = [side for side, ok in rows if ok == reached]
+            parts.append(f"{kind} goals {label} {'/'.join(str(found.count(s)) for s in ('needed', 'other', 'never'))}")
+    return ", ".join(parts)
 
 
 def main() -> None:
