@@ -1,11 +1,14 @@
 """Closed-loop probe of state-based `drawer` policies: where an evaluation says only that a goal failed, say how.
 
 For each run folder, the policy of `checkpoints/last.ckpt` is rolled out on the evaluation's goals of the run's own
-task config, with its evaluation seed and sampled actions (so its final successes equal `eval.json`'s), and the
-probe prints: the share
-of goals whose success test holds at any step and at the final step, the median step of the first success, the
-share of steps inside the threshold after it, how far the drawer moved, and the end effector's closest approach to
-the drawer handle (median over goals). Used for the paper-sized-dataset diagnosis in docs/results.md:
+task config, with its evaluation seed and sampled actions (so its final successes equal `eval.json`'s, up to rounding
+on another thread count), and the probe prints: the share of goals whose success test holds at any step and at the
+final step, the median step of the first success, the share of steps inside the threshold after it, how far the
+drawer moved; the end effector's closest approach to the drawer handle and to the goal's end-effector position, its
+distance from the latter at the final step and the length of its path (medians over goals); and, for open and close
+goals apart and by outcome, on which side of the handle bar the arm waits before the drawer moves (`bar_side`):
+behind it, where the scripted opening hooks the fingers, or in front, where the scripted closing pushes. Used for
+the paper-sized-dataset diagnosis in docs/dataset-size.md:
 
     python tools/drawer_probe.py runs/a runs/b --goals 50
 """
