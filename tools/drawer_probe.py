@@ -47,19 +47,12 @@ def probe(run_dir: str, goals: int | None) -> str:
     sides: dict[str, list[tuple[str, bool]]] = {"open": [], "close": []}
     for k in range(goals):
         obs, _ = env.reset(seed=seed + k, options={"goal_index": k})
-        goal = SceneState.from_vector(obs["goal_state"])
-        rngs, start, hits, near, to_goal_arm = [goal_rng(seed, k)], env.state().drawer, [], [], []
-        positions, waiting = [env.state().ee], [env.state().ee - env.state().handle]
+        goal, rngs, hits, scenes = SceneState.from_vector(obs["goal_state"]), [goal_rng(seed, k)], [], [env.state()]
         for _ in range(horizon):
             action = policy.select_action(obs["state"][None], obs["goal_state"][None], rngs=rngs)[0]
             obs, _, terminated, truncated, info = env.step(action)
             hits.append(info["success"])
-            scene = env.state()
-            near.append(np.linalg.norm(scene.ee - scene.handle))
-            to_goal_arm.append(np.linalg.norm(scene.ee - goal.ee))
-            positions.append(scene.ee)
-            if abs(scene.drawer - start) < DRAWER_MOVING and len(waiting) == len(positions) - 1:
-                waiting.append(scene.ee - scene.handle)
+            scenes.append(env.state())
             if terminated or truncated:
                 break
         hits = np.array(hits)
@@ -68,13 +61,19 @@ def probe(run_dir: str, goals: int | None) -> str:
         if hits.any():
             first.append(np.argmax(hits))
             held.append(hits[first[-1]:].mean())
-        moved.append(abs(env.state().drawer - start))
-        reach.append(min(near))
-        arm_near.append(min(to_goal_arm))
+        ee = np.array([s.ee for s in scenes])  # (T + 1, 3): the start, then after each step
+        to_handle = np.array([s.ee - s.handle for s in scenes])
+        drawer_travel = np.abs(np.array([s.drawer for s in scenes]) - scenes[0].drawer)
+        moved.append(drawer_travel[-1])
+        reach.append(np.linalg.norm(to_handle[1:], axis=1).min())
+        to_goal_arm = np.linalg.norm(ee[1:] - goal.ee, axis=1)
+        arm_near.append(to_goal_arm.min())
         arm_final.append(to_goal_arm[-1])
-        path.append(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
-        opening = goal.drawer > start
-        sides["open" if opening else "close"].append((bar_side(np.array(waiting), opening), bool(hits[-1])))
+        path.append(np.linalg.norm(np.diff(ee, axis=0), axis=1).sum())
+        moving = drawer_travel >= DRAWER_MOVING
+        before_move = to_handle[:np.argmax(moving) if moving.any() else len(scenes)]
+        opening = goal.drawer > scenes[0].drawer
+        sides["open" if opening else "close"].append((bar_side(before_move, opening), bool(hits[-1])))
     return (f"{run_dir}: {goals} goals; success at any step {np.mean(ever):.2f}, at the final step "
             f"{np.mean(final):.2f}; "
             f"first success at step {np.median(first) if first else float('nan'):.0f} (median), "
