@@ -28,6 +28,8 @@ def drawer_frames(path: str, min_move: float) -> tuple[np.ndarray, np.ndarray, n
         if abs(scene(states[end - 1]).drawer - scene(states[start]).drawer) > min_move:
             frames.append(np.arange(start, end - 1))
             goals.append(np.full(end - 1 - start, end - 1))
+    if not frames:
+        raise SystemExit(f"{path}: no episode moves the drawer by more than {min_move} m (--min-move)")
     frames, goals = np.concatenate(frames), np.concatenate(goals)
     distance = np.array([np.linalg.norm(s.ee - s.handle) for s in map(scene, states[frames])])
     return states[frames], states[goals], actions[frames], distance

@@ -1,0 +1,163 @@
+"""The diagnosis scripts under tools/ (docs/dataset-size.md): their pieces on hand-made cases, and each one end to end
+on one tiny state-based `drawer` run, so that a change to the package they read cannot leave them broken unseen."""
+
+import importlib.util
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from crl.data.format import open_dataset
+from tasks.tabletop import specs
+from tasks.tabletop.env import DEFAULTS
+from tasks.tabletop.scene import SceneState
+
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
+
+
+def tool(name: str):
+    """A script of tools/ as a module (tools/ is not a package)."""
+    spec = importlib.util.spec_from_file_location(f"tools_{name}", TOOLS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_tool(name: str, args: list, capsys, monkeypatch) -> str:
+    """The script's `main` on `args`, as `python tools/<name>.py args` would run it; returns what it printed. The
+    probes set torch to one thread: the count is put back for the tests that follow."""
+    threads = torch.get_num_threads()
+    monkeypatch.setattr(sys, "argv", [f"{name}.py", *map(str, args)])
+    try:
+        tool(name).main()
+    finally:
+        torch.set_num_threads(threads)
+    return capsys.readouterr().out
+
+
+# --- pieces on hand-made cases ---
+
+@pytest.mark.parametrize(("offsets", "opening", "side"), [
+    ([[0.0, 0.02, 0.05]] * 3, True, "needed"),  # behind the bar, where opening hooks
+    ([[0.0, 0.02, 0.05]] * 3, False, "other"),
+    ([[0.01, -0.02, 0.05]] * 3, False, "needed"),  # in front, where closing pushes
+    ([[0.01, -0.02, 0.05]] * 3, True, "other"),
+    ([[0.0, 0.02, 0.05], [0.0, 0.03, 0.05], [0.0, -0.02, 0.05]], True, "needed"),  # most steps decide
+    ([[0.05, 0.02, 0.05], [0.0, 0.02, 0.12], [0.0, 0.07, 0.05]], True, "never"),  # beside, above, too far behind
+])
+def test_bar_side_says_on_which_side_of_the_handle_bar_the_arm_waits(offsets, opening, side):
+    assert tool("drawer_probe").bar_side(np.array(offsets), opening) == side
+
+
+def test_side_counts_reports_needed_other_never_per_direction_and_outcome():
+    sides = {"open": [("needed", True), ("other", False), ("never", False), ("other", False)],
+             "close": [("needed", True), ("needed", True)]}
+    assert tool("drawer_probe").side_counts(sides) == (
+        "open goals reached 1/0/0, open goals failed 0/2/1, close goals reached 2/0/0, close goals failed 0/0/0")
+
+
+class Constant:
+    def __init__(self, value: float):
+        self.value, self.seeds = value, []
+
+    def reset(self, seed=None):
+        self.seeds.append(seed)
+
+    def select_action(self, obs, goal, rngs=None):
+        return np.full((len(obs), 2), self.value)
+
+
+def test_a_hand_over_acts_as_the_first_policy_for_k_steps_then_as_the_second():
+    first, then = Constant(1.0), Constant(-1.0)
+    hand = tool("handover_probe").HandOver(first, then, k=2)
+    obs = np.zeros((3, 4))
+    for _ in range(2):  # a reset starts the count again
+        hand.reset(seed=5)
+        assert [hand.select_action(obs, obs)[0, 0] for _ in range(4)] == [1, 1, -1, -1]
+    assert first.seeds == then.seeds == [5, 5]
+    at_once = tool("handover_probe").HandOver(first, then, k=0)
+    at_once.reset(seed=5)
+    assert at_once.select_action(obs, obs).tolist() == [[-1, -1]] * 3
+
+
+def test_reach_probe_places_the_arm_at_the_radius_and_points_back_at_the_goal_arm():
+    pairs = specs.evaluation_set("drawer", 3, DEFAULTS["eval_seed"])
+    states, goals, back = tool("reach_probe").displaced_arms(pairs, 0.02, 4, np.random.default_rng(0))
+    assert states.shape == goals.shape == (12, len(pairs[0][0].vector())) and back.shape == (12, 3)
+    for i, (start, goal) in enumerate(pairs[k // 4] for k in range(12)):
+        state, target = SceneState.from_vector(states[i]), SceneState.from_vector(goals[i])
+        np.testing.assert_allclose(np.linalg.norm(state.ee - goal.ee), 0.02, rtol=1e-6)
+        np.testing.assert_allclose(state.ee + 0.02 * back[i], goal.ee, atol=1e-9)  # back: a unit vector home
+        np.testing.assert_array_equal(target.vector(), start.with_(ee=goal.ee).vector())  # only the arm moves
+        np.testing.assert_array_equal(state.with_(ee=start.ee).vector(), start.vector())
+
+
+def test_fit_gap_averages_the_last_training_logs_against_the_last_validation(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text(
+        "step,train/actor/bc_loss,train/critic/binary_accuracy,val/actor/bc_loss,val/critic/binary_accuracy\n"
+        "10,5.0,0.50,,\n20,3.0,0.60,,\n20,,,4.5,0.70\n30,1.0,0.80,,\n30,,,2.5,0.75\n")
+    (run / "eval.json").write_text(json.dumps({"step": 30, "success_rate": 0.42}))
+    # the last two training logs: BC (3 + 1) / 2 = 2, accuracy 0.70; the last validation: 2.5 and 0.75
+    assert tool("fit_gap").report(run, 2) == ("run: step 30; BC train 2.00, held-out 2.50, gap +0.50; "
+                                              "binary acc. train 0.700, held-out 0.750; success 0.42")
+
+
+# --- each script end to end on one tiny run ---
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A state-based stable-CRL run of 10 steps on a 400-transition tabletop dataset, evaluated on 2 drawer goals."""
+    from crl.train import main
+
+    root = tmp_path_factory.mktemp("tools")
+    run, cache = root / "run", root / "cache"
+    threads = torch.get_num_threads()
+    assert main(["experiment=smoke", "task=drawer", "task.obs=state", "algo.state_encoder=[16]",
+                 "task.collect.transitions=400", "task.horizon=8", "task.num_eval_goals=2", "eval.batch_envs=2",
+                 "eval.videos=0", "eval.random_baseline=false", "trainer.max_steps=10", "trainer.val_every=5",
+                 "logger=none", f"run_dir={run}", f"data.cache_dir={cache}"]) == 0
+    torch.set_num_threads(threads)
+    (data,) = cache.iterdir()
+    return run, data, json.loads((run / "eval.json").read_text())
+
+
+def test_drawer_probe_replays_the_runs_own_evaluation(tiny_run, capsys, monkeypatch):
+    run, _, report = tiny_run
+    out = run_tool("drawer_probe", [run, "--goals", 2], capsys, monkeypatch)
+    assert f"{run}: 2 goals; success at any step" in out
+    assert re.search(r"at the final step (\d\.\d\d);", out).group(1) == f"{report['success_rate']:.2f}"
+    counts = re.findall(r"(open|close) goals (reached|failed) (\d+)/(\d+)/(\d+)", out)
+    assert sum(int(n) for *_, a, b, c in counts for n in (a, b, c)) == 2  # every goal counted once
+
+
+def test_a_hand_over_between_a_policy_and_itself_is_that_policy_alone(tiny_run, capsys, monkeypatch):
+    run, _, report = tiny_run
+    out = run_tool("handover_probe", [run, run, "--steps", 0, 3, "--goals", 2], capsys, monkeypatch)
+    finals = re.findall(r"final (\d\.\d\d)", out)
+    assert len(finals) == 4 and set(finals) == {f"{report['sampled']['success_rate']:.2f}"}
+    assert "k=3 A then B: final" in out and "A alone by step 3" in out
+
+
+def test_reach_approach_critic_and_fit_gap_probes_run_on_a_run_folder(tiny_run, capsys, monkeypatch):
+    run, data, report = tiny_run
+    out = run_tool("reach_probe", [run, "--radii", 0.01, 0.04, "--per-pair", 2], capsys, monkeypatch)
+    assert re.fullmatch(rf"{re.escape(str(run))}: 1 cm: cosine -?\d\.\d\d, length \d\.\d\d; 4 cm: .*\n", out)
+
+    out = run_tool("approach_probe", [run, "--data", data, "--min-move", 0], capsys, monkeypatch)
+    total = int(re.match(r"(\d+) frames of drawer episodes", out).group(1))
+    assert total > 0 and sum(int(n) for n in re.findall(r"m, (\d+) frames", out)) == total  # the bands cover all
+    with pytest.raises(SystemExit, match=r"no episode moves the drawer by more than 10\.0 m"):
+        run_tool("approach_probe", [run, "--data", data, "--min-move", 10], capsys, monkeypatch)
+
+    episodes = open_dataset(data).num_episodes
+    out = run_tool("critic_probe", [run, "--data", data, "--batch", 32, "--split", 2], capsys, monkeypatch)
+    assert "episodes [0, 2): P[Q(a) > Q(a_other)]" in out and f"episodes [2, {episodes}): P[Q(a)" in out
+
+    out = run_tool("fit_gap", [run], capsys, monkeypatch)
+    assert out.startswith("run: step 10; BC train") and out.rstrip().endswith(f"success {report['success_rate']:.2f}")
