@@ -18,6 +18,7 @@ import inspect
 import json
 import signal
 import sys
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -166,25 +167,68 @@ def parallel_rollout(policy: Any, task_cfg: DictConfig, goals: list[int], seed: 
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    shares = [goals[w::workers] for w in range(workers)]
-    shares = [share for share in shares if share]
-    per_worker = max(1, batch_envs // len(shares))
+    shares = worker_shares(goals, workers, batch_envs)
     with ProcessPoolExecutor(len(shares), mp_context=mp.get_context("spawn")) as pool:
         with _started_ignoring_ctrl_c():  # submitting starts the workers
-            futures = [pool.submit(_rollout_in_worker, task_cfg, min(per_worker, len(share)), policy, share, seed,
-                                   record & set(share)) for share in shares]
+            futures = [pool.submit(_rollout_in_worker, task_cfg, num_envs, policy, share, seed, record & set(share))
+                       for share, num_envs in shares]
         try:
             parts = [f.result() for f in futures]
         except BaseException:  # Ctrl-C in the parent, a failed share: the other workers stop now, not when done
             for process in list(pool._processes.values()):  # public only from Python 3.14 (terminate_workers)
                 process.terminate()
             raise
+    return _in_goal_order(goals, [share for share, _ in shares], parts)
+
+
+def worker_shares(goals: list[int], workers: int, batch_envs: int) -> list[tuple[list[int], int]]:
+    """How `parallel_rollout` splits goals: each worker process's goals, and how many environments it steps in
+    lockstep (`eval.batch_envs` shared out)."""
+    shares = [share for share in (goals[w::workers] for w in range(workers)) if share]
+    per_worker = max(1, batch_envs // len(shares))
+    return [(share, min(per_worker, len(share))) for share in shares]
+
+
+def _in_goal_order(goals: list[int], shares: list[list[int]], parts: list[EvalResult]) -> EvalResult:
     by_goal = {}
     videos: dict[int, np.ndarray] = {}
     for share, part in zip(shares, parts, strict=True):
         by_goal |= {k: (s, d) for k, s, d in zip(share, part.success, part.final_distance, strict=True)}
         videos |= part.videos
     return EvalResult([by_goal[k][0] for k in goals], [by_goal[k][1] for k in goals], videos)
+
+
+def replay_evaluation(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, goals: list[int] | None = None,
+                      wrap: Callable[[Any], Any] = lambda env: env) -> EvalResult:
+    """`evaluate`'s rollouts of `policy` (one action mode) in this process, for probes of a run's evaluation.
+
+    A network's actions round differently with the number of rows it is given, and a closed loop turns that into
+    other outcomes, so the goals are stepped in the batches `evaluate` steps them in (each of its worker processes'
+    shares, `eval.batch_envs` at a time): with all the evaluation's goals, every goal's outcome is the evaluation's.
+    Each batch is one `rollout` call, so a policy that counts its calls counts steps from its episodes' start.
+    `wrap` wraps each environment, for a probe that records what the evaluation does not."""
+    all_goals = list(range(num_eval_goals(task_cfg, eval_cfg)))
+    wanted = set(all_goals if goals is None else goals)
+    if wanted - set(all_goals):
+        raise ValueError(f"goals {sorted(wanted - set(all_goals))}: the evaluation has goals 0 to {len(all_goals) - 1}")
+    shares = (worker_shares(all_goals, eval_cfg.workers, eval_cfg.batch_envs)
+              if _portable_if_parallel(policy, eval_cfg, all_goals) is not None
+              else [(all_goals, min(eval_cfg.batch_envs, len(all_goals)))])
+    task = load_task(task_cfg)
+    made = [task.make_env(task_cfg) for _ in range(max(num_envs for _, num_envs in shares))]
+    envs = [wrap(env) for env in made]
+    parts, kept = [], []
+    try:
+        for share, num_envs in shares:
+            for lo in range(0, len(share), num_envs):
+                chunk = [k for k in share[lo:lo + num_envs] if k in wanted]
+                if chunk:
+                    parts.append(rollout(policy, envs[:len(chunk)], chunk, eval_cfg.seed))
+                    kept.append(chunk)
+    finally:
+        for env in made:
+            env.close()
+    return _in_goal_order(sorted(wanted), kept, parts)
 
 
 def num_eval_goals(task_cfg: DictConfig, eval_cfg: DictConfig) -> int:
@@ -289,12 +333,19 @@ def evaluate_random(task_cfg: DictConfig, eval_cfg: DictConfig) -> dict[str, Any
             **({"groups": groups} if groups else {}), "_videos": {}}
 
 
+def _portable_if_parallel(policy: Any, eval_cfg: DictConfig, goals: list[int]) -> Any:
+    """The copy of `policy` that `eval.workers` processes run, or None where the evaluation runs in this process
+    (one worker, one goal, or a policy that cannot leave the process: `portable()` returns None)."""
+    portable = getattr(policy, "portable", lambda: policy)()
+    return portable if eval_cfg.workers > 1 and portable is not None and len(goals) > 1 else None
+
+
 def _runner(task_cfg: DictConfig, eval_cfg: DictConfig, envs: list, goals: list[int]):
     """How to roll a policy out: over `eval.workers` processes when there are several (and the policy can travel
     to them), else on `envs` here."""
     def run(policy: Any, record: set[int]) -> EvalResult:
-        portable = getattr(policy, "portable", lambda: policy)()  # None: it cannot leave this process
-        if eval_cfg.workers > 1 and portable is not None and len(goals) > 1:
+        portable = _portable_if_parallel(policy, eval_cfg, goals)
+        if portable is not None:
             return parallel_rollout(portable, task_cfg, goals, eval_cfg.seed, record, eval_cfg.workers,
                                     eval_cfg.batch_envs)
         return rollout(policy, envs, goals, eval_cfg.seed, record=record)

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from crl.evaluate import RandomPolicy, rollout
+from crl.config import load_config
+from crl.evaluate import RandomPolicy, evaluate, make_eval_envs, replay_evaluation, rollout, worker_shares
 
 HORIZON, SIZE = 8, 4
 
@@ -114,3 +115,47 @@ def test_the_policy_runs_on_one_torch_thread_during_a_rollout_and_the_setting_co
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+class BatchSized:
+    """Moves by 0.1 per row of its batch: like a network's rounding, its actions depend on how the goals are batched."""
+
+    observation, sample = "state", True
+
+    def reset(self, seed=None):
+        pass
+
+    def select_action(self, obs, goal, rngs=None):
+        return np.full((len(obs), 2), 0.1 * len(obs), np.float32)
+
+
+def reach_config(workers: int, batch_envs: int):
+    return load_config(["experiment=smoke", "task.obs=state", "task.num_eval_goals=7", f"eval.workers={workers}",
+                        f"eval.batch_envs={batch_envs}", "eval.videos=0", "eval.random_baseline=false"])
+
+
+def test_worker_shares_deal_goals_round_robin_and_share_out_the_environments():
+    goals = list(range(7))
+    assert worker_shares(goals, 2, 3) == [([0, 2, 4, 6], 1), ([1, 3, 5], 1)]
+    assert worker_shares(goals, 2, 8) == [([0, 2, 4, 6], 4), ([1, 3, 5], 3)]
+    assert worker_shares([0, 1], 4, 8) == [([0], 1), ([1], 1)]  # no worker without goals
+
+
+@pytest.mark.parametrize(("workers", "batch_envs"), [(1, 3), (2, 4)])
+def test_a_replayed_evaluation_steps_the_goals_in_the_evaluations_own_batches(workers, batch_envs):
+    """Probes replay a run's evaluation to record more of it: goal by goal they get the evaluation's outcomes, where
+    another batching of the same goals does not."""
+    cfg = reach_config(workers, batch_envs)
+    report = evaluate(BatchSized(), cfg.task, cfg.eval)["sampled"]
+    replay = replay_evaluation(BatchSized(), cfg.task, cfg.eval)
+    assert replay.final_distance == report["final_distance"] and replay.success == report["success"]
+    envs = make_eval_envs(cfg.task, reach_config(1, 7).eval)
+    try:
+        assert rollout(BatchSized(), envs, list(range(7)), cfg.eval.seed).final_distance != replay.final_distance
+    finally:
+        for env in envs:
+            env.close()
+    alone = 6 if workers == 1 else 5  # a goal the evaluation steps in a batch of its own (chunks 3, 3, 1 or 2, 2, 2, 1)
+    assert replay_evaluation(BatchSized(), cfg.task, cfg.eval, [alone]).final_distance == [replay.final_distance[alone]]
+    with pytest.raises(ValueError, match=r"goals \[7\]: the evaluation has goals 0 to 6"):
+        replay_evaluation(BatchSized(), cfg.task, cfg.eval, [7])

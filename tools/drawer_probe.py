@@ -1,14 +1,14 @@
 """Closed-loop probe of state-based `drawer` policies: where an evaluation says only that a goal failed, say how.
 
 For each run folder, the policy of `checkpoints/last.ckpt` is rolled out on the evaluation's goals of the run's own
-task config, with its evaluation seed and sampled actions (so its final successes equal `eval.json`'s, up to rounding
-on another thread count), and the probe prints: the share of goals whose success test holds at any step and at the
-final step, the median step of the first success, the share of steps inside the threshold after it, how far the
-drawer moved; the end effector's closest approach to the drawer handle and to the goal's end-effector position, its
-distance from the latter at the final step and the length of its path (medians over goals); and, for open and close
-goals apart and by outcome, on which side of the handle bar the arm waits before the drawer moves (`bar_side`):
-behind it, where the scripted opening hooks the fingers, or in front, where the scripted closing pushes. Used for
-the paper-sized-dataset diagnosis in docs/dataset-size.md:
+task config, with its evaluation seed and sampled actions, in the evaluation's own batches (so with all its goals
+the final successes are `eval.json`'s), and the probe prints: the share of goals whose success test holds at any
+step and at the final step, the median step of the first success, the share of steps inside the threshold after it,
+how far the drawer moved; the end effector's closest approach to the drawer handle and to the goal's end-effector
+position, its distance from the latter at the final step and the length of its path (medians over goals); and, for
+open and close goals apart and by outcome, on which side of the handle bar the arm waits before the drawer moves
+(`bar_side`): behind it, where the scripted opening hooks the fingers, or in front, where the scripted closing
+pushes. Used for the paper-sized-dataset diagnosis in docs/dataset-size.md:
 
     python tools/drawer_probe.py runs/a runs/b --goals 50
 """
@@ -17,9 +17,8 @@ import argparse
 import numpy as np
 
 from crl.config import from_container
-from crl.evaluate import goal_rng, num_eval_goals
+from crl.evaluate import num_eval_goals, replay_evaluation
 from crl.policy import load_policy
-from crl.tasks import load_task
 from tasks.tabletop.scene import SceneState
 
 OVER_BAR = np.array([0.03, 0.06, 0.10])  # |x|, |y|, z of the end effector from the handle: low over the bar
@@ -37,24 +36,36 @@ def bar_side(offsets: np.ndarray, opening: bool) -> str:
     return "needed" if (behind if opening else 1 - behind) > 0.5 else "other"
 
 
+class SceneRecorder:
+    """An environment as the evaluation steps it, keeping each episode's goal index and goal, its scene after the
+    reset and after every step, and each step's success in `episodes`, which the recorders of one evaluation share."""
+
+    def __init__(self, env, episodes: list):
+        self.env, self.episodes, self.current = env, episodes, None
+
+    def reset(self, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.current = (options["goal_index"], SceneState.from_vector(obs["goal_state"]), [self.env.state()], [])
+        self.episodes.append(self.current)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        _, _, scenes, hits = self.current
+        scenes.append(self.env.state())
+        hits.append(info["success"])
+        return obs, reward, terminated, truncated, info
+
+
 def probe(run_dir: str, goals: int | None) -> str:
     policy = load_policy(f"{run_dir}/checkpoints/last.ckpt", sample=True)
     cfg = from_container(policy.config)  # the task and seeds the run's own evaluation used
-    env, seed, horizon = load_task(cfg.task).make_env(cfg.task), cfg.eval.seed, cfg.task.horizon
     goals = goals or num_eval_goals(cfg.task, cfg.eval)
-    policy.reset(seed)
+    episodes: list = []
+    replay_evaluation(policy, cfg.task, cfg.eval, list(range(goals)), wrap=lambda env: SceneRecorder(env, episodes))
     ever, final, first, held, moved, reach, arm_near, arm_final, path = [], [], [], [], [], [], [], [], []
     sides: dict[str, list[tuple[str, bool]]] = {"open": [], "close": []}
-    for k in range(goals):
-        obs, _ = env.reset(seed=seed + k, options={"goal_index": k})
-        goal, rngs, hits, scenes = SceneState.from_vector(obs["goal_state"]), [goal_rng(seed, k)], [], [env.state()]
-        for _ in range(horizon):
-            action = policy.select_action(obs["state"][None], obs["goal_state"][None], rngs=rngs)[0]
-            obs, _, terminated, truncated, info = env.step(action)
-            hits.append(info["success"])
-            scenes.append(env.state())
-            if terminated or truncated:
-                break
+    for _, goal, scenes, hits in sorted(episodes, key=lambda episode: episode[0]):
         hits = np.array(hits)
         ever.append(hits.any())
         final.append(hits[-1])

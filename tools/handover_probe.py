@@ -1,13 +1,13 @@
 """Closed-loop hand-over probe of two state-based `drawer` policies: which phase of an episode does one of them fail?
 
 Each of the evaluation's goals is rolled out with policy A for the first `k` steps and policy B for the rest, and
-the other way round, by the evaluation's own `rollout` (its seeds and per-goal action noise, sampled actions): with
-k = 0 each pure rollout reproduces its run's `eval.json`. If a failing policy B succeeds once A has acted for its
-first k steps, B fails before step k (the approach); if B still fails, it fails later, in the manipulation, or
-undoes what A did. The probe prints, per k and order, success at the final step (the evaluation's test) and the
-success the first policy alone has reached by the hand-over (its rollout cut to k steps), for the open and the
-close goals apart. Both runs must evaluate the same task and goals. Used for the paper-sized-dataset diagnosis in
-docs/dataset-size.md:
+the other way round, as A's evaluation steps them (`crl.evaluate.replay_evaluation`: its seeds, per-goal action
+noise and batches of goals; sampled actions): with k = 0 each pure rollout reproduces its run's `eval.json` where
+the two runs' evaluations share their settings. If a failing policy B succeeds once A has acted for its first k
+steps, B fails before step k (the approach); if B still fails, it fails later, in the manipulation, or undoes what A
+did. The probe prints, per k and order, success at the final step (the evaluation's test) and the success the first
+policy alone has reached by the hand-over (its rollout cut to k steps), for the open and the close goals apart. Both
+runs must evaluate the same task and goals. Used for the paper-sized-dataset diagnosis in docs/dataset-size.md:
 
     python tools/handover_probe.py runs/good runs/bad --steps 0 10 40
 """
@@ -18,14 +18,14 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from crl.config import from_container
-from crl.evaluate import num_eval_goals, rollout
+from crl.evaluate import num_eval_goals, replay_evaluation
 from crl.policy import load_policy
-from crl.tasks import load_task
 
 
 class HandOver:
     """Acts as `first` for the first k steps of an episode and as `then` after. `rollout` asks for one batch of
-    actions a step, so the step is the number of calls since `reset`; every goal must step in one batch."""
+    actions a step and `replay_evaluation` resets the policy at each batch of goals, so the step is the number of
+    calls since `reset`."""
 
     observation = "state"
 
@@ -41,14 +41,6 @@ class HandOver:
         policy = self.first if self.calls < self.k else self.then
         self.calls += 1
         return policy.select_action(obs, goal, rngs=rngs)
-
-
-def envs_for(task_cfg, goals: int, horizon: int | None = None) -> list:
-    """One environment a goal, so that `rollout` steps every goal in one batch; `horizon` cuts episodes short."""
-    if horizon is not None:
-        task_cfg = OmegaConf.merge(task_cfg, {"horizon": horizon})
-    task = load_task(task_cfg)
-    return [task.make_env(task_cfg) for _ in range(goals)]
 
 
 def describe(label: str, success: list[bool], groups: dict[str, np.ndarray]) -> str:
@@ -73,15 +65,14 @@ def main() -> None:
     with open(f"{args.a}/eval.json") as f:
         groups = {name: np.array([i for i in idx if i < len(goals)], int)
                   for name, idx in json.load(f)["groups"].items()}
-    envs, seed = envs_for(cfg.task, len(goals)), cfg.eval.seed
     for k in args.steps:
-        short = envs_for(cfg.task, len(goals), horizon=k) if k else None
         for label, first, then in (("A then B", a, b), ("B then A", b, a)):
-            final = rollout(HandOver(first, then, k), envs, goals, seed).success
+            final = replay_evaluation(HandOver(first, then, k), cfg.task, cfg.eval, goals).success
             if not k:  # the second policy throughout
                 print(describe(f"{label[-1]} alone: final", final, groups), flush=True)
                 continue
-            reached = rollout(first, short, goals, seed).success  # the first policy alone, cut at the hand-over
+            cut = OmegaConf.merge(cfg.task, {"horizon": k})  # the first policy alone, cut at the hand-over
+            reached = replay_evaluation(first, cut, cfg.eval, goals).success
             print(describe(f"k={k} {label}: final", final, groups) + "; "
                   + describe(f"{label[0]} alone by step {k}", reached, groups), flush=True)
 
