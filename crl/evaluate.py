@@ -9,7 +9,8 @@ only as reproducible as the policy's arithmetic. The policy runs on one torch th
 (256, 2) MLP on a batch of 10 states gave other actions in their last bits, and 1 of 50 goals another outcome (a
 checkpoint evaluated on `push_block_open_drawer`: 0.04 on one thread, 0.02 on two). Batches of different sizes can
 round differently too (on a 2-core AMD EPYC, batches of 1-3 rows against 4 or more); goals split over
-`eval.workers` keep batches of `eval.batch_envs // workers` rows.
+`eval.workers` keep batches of `eval.batch_envs // workers` rows. `replay_evaluation` steps goals in the batches an
+evaluation steps them in, for probes that must reproduce its outcomes goal by goal.
 """
 
 from __future__ import annotations
