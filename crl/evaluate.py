@@ -205,8 +205,9 @@ def replay_evaluation(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, g
 
     A network's actions round differently with the number of rows it is given, and a closed loop turns that into
     other outcomes, so the goals are stepped in the batches `evaluate` steps them in (each of its worker processes'
-    shares, `eval.batch_envs` at a time): with all the evaluation's goals, every goal's outcome is the evaluation's.
-    Each batch is one `rollout` call, so a policy that counts its calls counts steps from its episodes' start.
+    shares, `eval.batch_envs` at a time; a batch holding any of `goals` is stepped whole): every goal's outcome is
+    the evaluation's. Each batch is one `rollout` call, so a policy that counts its calls counts steps from its
+    episodes' start.
     `wrap` wraps each environment, for a probe that records what the evaluation does not."""
     all_goals = list(range(num_eval_goals(task_cfg, eval_cfg)))
     wanted = set(all_goals if goals is None else goals)
@@ -222,8 +223,8 @@ def replay_evaluation(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, g
     try:
         for share, num_envs in shares:
             for lo in range(0, len(share), num_envs):
-                chunk = [k for k in share[lo:lo + num_envs] if k in wanted]
-                if chunk:
+                chunk = share[lo:lo + num_envs]
+                if wanted.intersection(chunk):
                     parts.append(rollout(policy, envs[:len(chunk)], chunk, eval_cfg.seed))
                     kept.append(chunk)
     finally:

@@ -155,7 +155,9 @@ def test_a_replayed_evaluation_steps_the_goals_in_the_evaluations_own_batches(wo
     finally:
         for env in envs:
             env.close()
-    alone = 6 if workers == 1 else 5  # a goal the evaluation steps in a batch of its own (chunks 3, 3, 1 or 2, 2, 2, 1)
-    assert replay_evaluation(BatchSized(), cfg.task, cfg.eval, [alone]).final_distance == [replay.final_distance[alone]]
+    for k in range(7):  # one goal alone: its batch is stepped whole, so its outcome is still the evaluation's
+        assert replay_evaluation(BatchSized(), cfg.task, cfg.eval, [k]).final_distance == [replay.final_distance[k]]
+    assert replay_evaluation(BatchSized(), cfg.task, cfg.eval, [5, 1]).final_distance == [
+        replay.final_distance[1], replay.final_distance[5]]  # in goal order
     with pytest.raises(ValueError, match=r"goals \[7\]: the evaluation has goals 0 to 6"):
         replay_evaluation(BatchSized(), cfg.task, cfg.eval, [7])

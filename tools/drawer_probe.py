@@ -1,8 +1,8 @@
 """Closed-loop probe of state-based `drawer` policies: where an evaluation says only that a goal failed, say how.
 
 For each run folder, the policy of `checkpoints/last.ckpt` is rolled out on the evaluation's goals of the run's own
-task config, with its evaluation seed and sampled actions, in the evaluation's own batches (so with all its goals
-the final successes are `eval.json`'s), and the probe prints: the share of goals whose success test holds at any
+task config, with its evaluation seed and sampled actions, in the evaluation's own batches (so each goal's final
+success is `eval.json`'s), and the probe prints: the share of goals whose success test holds at any
 step and at the final step, the median step of the first success, the share of steps inside the threshold after it,
 how far the drawer moved; the end effector's closest approach to the drawer handle and to the goal's end-effector
 position, its distance from the latter at the final step and the length of its path (medians over goals); and, for
@@ -65,7 +65,8 @@ def probe(run_dir: str, goals: int | None) -> str:
     replay_evaluation(policy, cfg.task, cfg.eval, list(range(goals)), wrap=lambda env: SceneRecorder(env, episodes))
     ever, final, first, held, moved, reach, arm_near, arm_final, path = [], [], [], [], [], [], [], [], []
     sides: dict[str, list[tuple[str, bool]]] = {"open": [], "close": []}
-    for _, goal, scenes, hits in sorted(episodes, key=lambda episode: episode[0]):
+    asked = sorted((e for e in episodes if e[0] < goals), key=lambda e: e[0])  # whole batches ran: the asked goals
+    for _, goal, scenes, hits in asked:
         hits = np.array(hits)
         ever.append(hits.any())
         final.append(hits[-1])
