@@ -103,6 +103,9 @@ class AlgoConfig:
     encoder_weights: str | None = doc(None, "encoder=resnet18: a local file of torchvision's ImageNet ResNet-18 "
                                       "weights (resnet18-f37072fd.pth) to start the encoders from, inputs "
                                       "standardised as ImageNet's; null = random init (nothing is downloaded)")
+    critic_weights: str | None = doc(None, "stable_crl: a run's checkpoint (.ckpt) whose critic and target critic "
+                                     "start this run's (diagnosis: with algo.critic_lr=0 the actor trains against "
+                                     "that fixed critic); null = fresh critic")
     cnn_channels: list[int] = doc(lambda: [32, 64, 64], "D1: channels of the conv layers", factory=True)
     cnn_kernels: list[int] = doc(lambda: [8, 4, 3], "D1: kernel sizes", factory=True)
     cnn_strides: list[int] = doc(lambda: [4, 2, 1], "D1: strides", factory=True)
@@ -424,6 +427,9 @@ def validate(cfg: DictConfig) -> None:
         (all(w >= 1 for w in a.state_encoder), "algo.state_encoder", "a list of positive layer widths"),
         (a.encoder_weights is None or a.encoder == Encoder.resnet18, "algo.encoder_weights",
          "null unless algo.encoder=resnet18 (the file holds a ResNet-18's weights)"),
+        (a.critic_weights is None or a.method == Method.stable_crl, "algo.critic_weights",
+         "null unless algo.method=stable_crl (the baselines have no contrastive critic)"),
+        (a.actor_lr >= 0 and a.critic_lr >= 0, "algo.actor_lr/critic_lr", "non-negative numbers"),
         (cfg.logger in ("tensorboard", "wandb", "none"), "logger", "one of tensorboard, wandb, none"),
     ]
     for ok, key, expected in checks:

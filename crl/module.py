@@ -195,6 +195,50 @@ class StableCRL(GoalConditionedModule):
         if self.td:
             self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
 
+    @classmethod
+    def for_data(cls, cfg, datamodule) -> StableCRL:
+        module = super().for_data(cfg, datamodule)
+        if cfg.algo.critic_weights:  # a fresh module only: a resumed run's checkpoint carries the critic
+            module.start_critic_from(cfg.algo.critic_weights)
+        return module
+
+    def start_critic_from(self, path: str) -> float:
+        """Copy another stable CRL run's critic and target critic into this module's (`algo.critic_weights`). With
+        `algo.critic_lr=0` the actor then trains against that fixed critic on this run's data, which tells whether
+        a policy's failure comes from its critic or from the data its actor imitates. The critic keeps its run's
+        state standardisation (a buffer of its encoder); actions reach it in this run's standardised units, so the
+        two runs' action statistics should agree: returns (and prints) their largest difference, in this run's
+        standard deviations."""
+        from crl.policy import CheckpointError, load_checkpoint
+
+        key = "algo.critic_weights"
+        try:
+            state = load_checkpoint(path)["state_dict"]
+        except CheckpointError as exc:
+            raise ConfigError(f"{key}: {exc}") from None
+
+        def part(prefix: str) -> dict[str, torch.Tensor]:
+            return {k.removeprefix(prefix): v for k, v in state.items() if k.startswith(prefix)}
+
+        critic = part("critic.")
+        if not critic:
+            raise ConfigError(f"{key}: {path} holds no critic (a baseline's run?); expected a stable CRL run's")
+        copies = [(self.critic, critic)]
+        if self.td:  # an MC run has no target critic: its critic is the target's start, as in a fresh run
+            copies.append((self.target_critic, part("target_critic.") or critic))
+        for network, weights in copies:
+            try:
+                network.load_state_dict(weights)
+            except RuntimeError as exc:
+                reason = " ".join(str(exc).split())[:300]
+                raise ConfigError(f"{key}: {path}'s critic does not fit this run's networks ({reason})") from None
+        mean, std = state["action_mean"].float(), state["action_std"].float()
+        gap = float(torch.cat([(mean - self.action_mean).abs(), (std - self.action_std).abs()]
+                              ).div(self.action_std.repeat(2)).max())
+        print(f"{key}: the critic of {path}; its run's action standardisation differs from this run's by up to "
+              f"{gap:.1%} of a standard deviation", flush=True)
+        return gap
+
     # ---------------------------------------------------------------------------------------------- objectives
     def critic_objective(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor, goal: torch.Tensor,
                          generator: torch.Generator, obs_features: torch.Tensor | None = None,

@@ -523,3 +523,28 @@ def test_a_run_starts_its_resnet_encoders_from_a_weights_file_and_its_checkpoint
     policy = load_policy(tmp_path / "run/checkpoints/last.ckpt", sample=False)
     obs = np.zeros((1, 48, 48, 3), np.uint8)
     assert np.isfinite(policy.select_action(obs, obs)).all()
+
+
+def test_an_actor_trains_against_a_fixed_critic_taken_from_another_run(smoke_args, tmp_path, capsys):
+    """`algo.critic_weights` with `algo.critic_lr=0`: the run's critic is the given run's, unchanged by training,
+    while its own actor learns; a missing file, a critic of other networks or a baseline are refused, writing
+    nothing."""
+    base = [a for a in smoke_args if not a.startswith("run_dir=")]
+    base += ["trainer.max_steps=12", "eval.num_goals=1", "eval.random_baseline=false"]
+    assert main([*base, f"run_dir={tmp_path / 'a'}"]) == 0
+    given = tmp_path / "a/checkpoints/last.ckpt"
+    capsys.readouterr()
+    assert main([*base, f"run_dir={tmp_path / 'b'}", f"algo.critic_weights={given}", "algo.critic_lr=0"]) == 0
+    assert "differs from this run's by up to 0.0% of a standard deviation" in capsys.readouterr().out  # same data
+    a, b = _params(given), _params(tmp_path / "b/checkpoints/last.ckpt")
+    critic = [k for k in a if k.startswith("critic.")]
+    assert critic and all(torch.equal(a[k], b[k]) for k in critic)
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("actor."))  # its own actor, trained
+
+    for bad, message in [([f"algo.critic_weights={tmp_path / 'none.ckpt'}"], "no such checkpoint file"),
+                         ([f"algo.critic_weights={given}", "algo.repr_dim=8"], "does not fit this run's networks"),
+                         ([f"algo.critic_weights={given}", "algo=gcbc"], "null unless algo.method=stable_crl")]:
+        assert main([*base, f"run_dir={tmp_path / 'c'}", *bad]) == 2
+        err = capsys.readouterr().err
+        assert "algo.critic_weights: " in err and message in err and err.count("\n") == 1, err
+        assert not (tmp_path / "c").exists()
