@@ -198,7 +198,7 @@ class StableCRL(GoalConditionedModule):
     @classmethod
     def for_data(cls, cfg, datamodule) -> StableCRL:
         module = super().for_data(cfg, datamodule)
-        if cfg.algo.critic_weights:  # a fresh module only: a resumed run's checkpoint carries the critic
+        if cfg.algo.critic_weights:  # a resumed run's checkpoint then replaces it with the critic it trained
             module.start_critic_from(cfg.algo.critic_weights)
         return module
 
