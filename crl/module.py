@@ -209,23 +209,19 @@ class StableCRL(GoalConditionedModule):
         state standardisation (a buffer of its encoder); actions reach it in this run's standardised units, so the
         two runs' action statistics should agree: returns (and prints) their largest difference, in this run's
         standard deviations."""
-        from crl.policy import CheckpointError, load_checkpoint
+        from crl.policy import CheckpointError, load_checkpoint, submodule_state
 
         key = "algo.critic_weights"
         try:
             state = load_checkpoint(path)["state_dict"]
         except CheckpointError as exc:
             raise ConfigError(f"{key}: {exc}") from None
-
-        def part(prefix: str) -> dict[str, torch.Tensor]:
-            return {k.removeprefix(prefix): v for k, v in state.items() if k.startswith(prefix)}
-
-        critic = part("critic.")
+        critic = submodule_state(state, "critic")
         if not critic:
             raise ConfigError(f"{key}: {path} holds no critic (a baseline's run?); expected a stable CRL run's")
         copies = [(self.critic, critic)]
         if self.td:  # an MC run has no target critic: its critic is the target's start, as in a fresh run
-            copies.append((self.target_critic, part("target_critic.") or critic))
+            copies.append((self.target_critic, submodule_state(state, "target_critic") or critic))
         for network, weights in copies:
             try:
                 network.load_state_dict(weights)

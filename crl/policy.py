@@ -184,10 +184,9 @@ class Policy(BasePolicy):
         except ConfigError as exc:
             raise CheckpointError(f"{path}: field 'hyper_parameters.config' is not a valid config ({exc})") from exc
         obs_shape = tuple(hparams["obs_shape"])
-        prefix = "actor."
         try:
             actor = build_actor(cfg.algo, obs_shape, hparams["action_dim"], hparams.get("state_stats"))
-            actor.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+            actor.load_state_dict(submodule_state(state, "actor"))
         except (RuntimeError, ValueError, TypeError) as exc:
             first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise CheckpointError(f"{path}: actor weights do not match its config ({first_line})") from exc
@@ -314,6 +313,12 @@ def _checked_hyperparameters(ckpt: dict, path: str | Path) -> dict:
     if not isinstance(ckpt["state_dict"], dict):
         raise CheckpointError(f"{path}: field 'state_dict' is not a mapping of tensors")
     return hp
+
+
+def submodule_state(state: dict[str, torch.Tensor], name: str) -> dict[str, torch.Tensor]:
+    """The entries of a module's state_dict that belong to its submodule `name`, keyed as that submodule's own."""
+    prefix = name + "."
+    return {k.removeprefix(prefix): v for k, v in state.items() if k.startswith(prefix)}
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict:
