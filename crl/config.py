@@ -131,7 +131,8 @@ class AlgoConfig:
     target_tau: float = doc(0.005, "Polyak rate of the target critic (TD objective)")
     max_importance_weight: float = doc(20.0, "clamp of the TD importance weight w = q/(1-q)")
     actor_lr: float = doc(3e-4, "Adam learning rate of the actor")
-    critic_lr: float = doc(3e-4, "Adam learning rate of the critic (of the value networks for the baselines)")
+    critic_lr: float = doc(3e-4, "Adam learning rate of the critic (of the value networks for the baselines); "
+                           "stable_crl: 0 = a fixed critic, frozen (no gradient computed)")
     # -- baselines (method != stable_crl); docs/baselines.md gives each value's source
     positive_goal_prob: float = doc(0.2, "gciql/wgcsl/gofar: share of each batch whose goal is replaced by s', the "
                                     "transitions that reach their goal (reward 1)")

@@ -202,6 +202,15 @@ class StableCRL(GoalConditionedModule):
             module.start_critic_from(cfg.algo.critic_weights)
         return module
 
+    def configure_model(self) -> None:
+        if self.algo.critic_lr == 0:
+            # A fixed critic (the actor against another run's critic, `algo.critic_weights`): Adam at rate 0 would
+            # leave it as it is anyway; frozen, it gets no gradient, so the step skips its backward pass and the
+            # actor's updates stay the same. Frozen before compile and before DDP wraps the module, which must not
+            # wait for gradients of these parameters.
+            self.critic.requires_grad_(False)
+        super().configure_model()
+
     def start_critic_from(self, path: str) -> float:
         """Copy another stable CRL run's critic and target critic into this module's (`algo.critic_weights`). With
         `algo.critic_lr=0` the actor then trains against that fixed critic on this run's data, which tells whether

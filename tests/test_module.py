@@ -298,6 +298,28 @@ def test_a_training_step_steps_actor_then_critic_on_losses_computed_before_eithe
         torch.testing.assert_close(m.state_dict()[name], value, rtol=1e-5, atol=1e-6, msg=name)
 
 
+def test_a_fixed_critic_gets_no_gradient_and_leaves_the_actors_adam_updates_as_they_are():
+    # algo.critic_lr=0 (an actor against another run's critic): the critic is frozen, not stepped at rate 0
+    m = tiny_module("algo.critic_lr=0", "algo.target_tau=0.1")
+    perturb_(m.target_critic)
+    reference, initial = copy.deepcopy(m), copy.deepcopy(m)
+    batch = uint8_batch()
+    fit(m, batch, steps=3)
+    assert all(not p.requires_grad and p.grad is None for p in m.critic.parameters())
+
+    actor_opt, _ = reference.configure_optimizers()
+    for step in range(3):
+        loss_actor, _, _ = reference.compute_losses(reference.prepare_batch(batch),
+                                                    reference._generator(_TRAIN_STREAM, step))
+        actor_opt.zero_grad()
+        loss_actor.backward()
+        actor_opt.step()
+        reference.update_target()  # the target still follows the (fixed) critic, as in a learning run
+    for name, value in reference.state_dict().items():
+        torch.testing.assert_close(m.state_dict()[name], value, rtol=1e-5, atol=1e-6, msg=name)
+    assert any((a != b).any() for a, b in zip(m.actor.parameters(), initial.actor.parameters(), strict=True))
+
+
 def test_training_metrics_are_logged_per_step_under_train_and_the_progress_bar_losses_are_not(tmp_path):
     import csv
 
