@@ -112,6 +112,9 @@ class AlgoConfig:
     cnn_paddings: list[int] = doc(lambda: [2, 1, 1], "D1: paddings", factory=True)
     mlp_width: int = doc(1024, "D1: hidden units per MLP layer (critic and actor)")
     mlp_depth: int = doc(4, "D1: hidden layers per MLP")
+    actor_mlp_width: int | None = doc(None, "the actor MLP's hidden units where they differ from the critic's "
+                                      "(a larger actor against a fixed critic); null = mlp_width")
+    actor_mlp_depth: int | None = doc(None, "the actor MLP's hidden layers where they differ; null = mlp_depth")
     layernorm: bool = doc(True, "D3: LayerNorm in the CNN (over C, H, W, after each conv) and the MLPs")
     critic_layernorm: CriticLayerNorm = doc(CriticLayerNorm.rlkit, "D3 in the critic MLPs: rlkit (the authors': "
                                             "no gain, eps on the std, none after the last hidden layer) or torch")
@@ -407,6 +410,8 @@ def validate(cfg: DictConfig) -> None:
         (a.augment_pad >= 0, "algo.augment_pad", "a non-negative number of pixels"),
         (a.repr_dim >= 1, "algo.repr_dim", "a positive integer"),
         (a.mlp_width >= 1 and a.mlp_depth >= 1, "algo.mlp_width/mlp_depth", "positive integers"),
+        (all(n is None or n >= 1 for n in (a.actor_mlp_width, a.actor_mlp_depth)),
+         "algo.actor_mlp_width/actor_mlp_depth", "positive integers or null"),
         (a.policy_std > 0, "algo.policy_std", "a positive number"),
         (0.0 < a.target_tau <= 1.0, "algo.target_tau", "a number in (0, 1]"),
         (

@@ -328,8 +328,10 @@ def build_encoder(algo: Any, obs_shape: tuple[int, ...], stack: int, state_stats
 
 
 def _actor_on(encoder: nn.Module, algo: Any, action_dim: int) -> GaussianActor:
-    return GaussianActor(encoder, action_dim, algo.mlp_width, algo.mlp_depth, algo.layernorm, algo.actor_final_init,
-                         algo.policy_std, hidden_init=algo.actor_hidden_init)
+    width = algo.mlp_width if algo.actor_mlp_width is None else algo.actor_mlp_width
+    depth = algo.mlp_depth if algo.actor_mlp_depth is None else algo.actor_mlp_depth
+    return GaussianActor(encoder, action_dim, width, depth, algo.layernorm, algo.actor_final_init, algo.policy_std,
+                         hidden_init=algo.actor_hidden_init)
 
 
 def build_actor(algo: Any, obs_shape: tuple[int, ...], action_dim: int,

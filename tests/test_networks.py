@@ -58,6 +58,19 @@ def test_critic_mlps_follow_the_authors_layout_by_default():
         assert torch.all(layer.bias == 0)
 
 
+def test_the_actor_mlp_takes_the_critics_size_unless_given_its_own():
+    def widths(*overrides):
+        actor, critic = build_networks(load_config(["algo.mlp_width=32", "algo.mlp_depth=2", *overrides]).algo,
+                                       (48, 48, 3), 2)
+        return ([m.out_features for m in actor.mean_head if isinstance(m, nn.Linear)],
+                [m.out_features for m in critic.phi[0] if isinstance(m, nn.Linear)])
+
+    assert widths() == ([32, 32, 2], [32, 32, 16])
+    assert widths("algo.actor_mlp_width=64", "algo.actor_mlp_depth=3") == ([64, 64, 64, 2], [32, 32, 16])
+    with pytest.raises(ConfigError, match="algo.actor_mlp_width/actor_mlp_depth"):
+        load_config(["algo.actor_mlp_width=0"])
+
+
 def test_torch_layernorm_option_and_layernorm_off():
     cfg = load_config(["algo.mlp_width=32", "algo.mlp_depth=3", "algo.critic_layernorm=torch"])
     _, critic = build_networks(cfg.algo, (48, 48, 3), 2)
