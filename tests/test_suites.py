@@ -666,6 +666,17 @@ def test_a_bitwise_exact_perf_setting_leaves_the_training_key_as_it_was(tmp_path
     assert training_key(run, "cpu", ["perf.share_encodings=false"]) != training_key(run, "cpu", [])
 
 
+@pytest.mark.parametrize("key, changed", [("critic_weights", "runs/a/checkpoints/last.ckpt"),
+                                          ("actor_mlp_width", 1024), ("actor_mlp_depth", 3)])
+def test_an_algo_setting_added_later_leaves_the_training_key_as_it_was_at_its_default(tmp_path, key, changed):
+    from crl.bench.runner import training_key
+
+    run = plan(SUITES["comparison"], "cpu", 1, tmp_path, tasks=("drawer",), cells=("stable_crl",))[0]
+    recorded = json.loads(training_key(run, "cpu", []))
+    assert key not in recorded["config"]["algo"]  # as the key read before the setting existed
+    assert json.loads(training_key(run, "cpu", [f"algo.{key}={changed}"]))["config"]["algo"][key] == changed
+
+
 def test_only_finished_trainings_of_other_suites_are_offered_for_borrowing(tmp_path):
     """A run still training, a run that itself evaluated borrowed weights, and the suite's own runs are not
     trainings another run can borrow; a finished one is, under its key and with its cell's own name."""
