@@ -63,9 +63,9 @@ EVAL_ONLY_TASK_KEYS = ("name", "horizon", "num_eval_goals")
 # perf settings that change how a step runs and not a single number it computes (tests/test_module.py compares them
 # bitwise): left out of the key, so trainings recorded before such a setting existed still match
 BITWISE_EXACT_PERF_KEYS = ("bf16_images",)
-# algo settings added after trainings were recorded, each with the value at which a run trains as before it existed:
-# left out of the key at that value, so that those trainings still match
-LATER_ALGO_KEYS = {"critic_weights": None, "actor_mlp_width": None, "actor_mlp_depth": None}
+# algo settings added after trainings were recorded, at whose null a run trains as before they existed: left out of
+# the key when null, so that those trainings still match
+LATER_ALGO_KEYS = ("critic_weights", "actor_mlp_width", "actor_mlp_depth")
 
 
 def training_key(run: Run, preset: str, extra: list[str]) -> str:
@@ -80,8 +80,8 @@ def training_key(run: Run, preset: str, extra: list[str]) -> str:
         held["task"].pop(key)
     for key in BITWISE_EXACT_PERF_KEYS:
         held["perf"].pop(key)
-    for key, before in LATER_ALGO_KEYS.items():
-        if held["algo"][key] == before:
+    for key in LATER_ALGO_KEYS:
+        if held["algo"][key] is None:
             held["algo"].pop(key)
     return json.dumps({"config": held, "dataset": str(dataset_path(cfg))}, sort_keys=True)
 
