@@ -96,6 +96,14 @@ def test_reach_probe_places_the_arm_at_the_radius_and_points_back_at_the_goal_ar
         np.testing.assert_array_equal(state.with_(ee=start.ee).vector(), start.vector())
 
 
+def test_permuting_one_part_takes_that_part_from_the_other_rows_and_keeps_the_rest():
+    x = torch.arange(24.0).reshape(2, 12)  # two 12-D states
+    out = tool("actor_input_probe").permuted(x, slice(5, 6), torch.tensor([1, 0]))  # the drawer column swapped
+    assert out[0, 5] == x[1, 5] and out[1, 5] == x[0, 5]
+    keep = [i for i in range(12) if i != 5]
+    assert torch.equal(out[:, keep], x[:, keep]) and torch.equal(x[0], torch.arange(12.0))  # x itself untouched
+
+
 def test_fit_gap_averages_the_last_training_logs_against_the_last_validation(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
@@ -158,6 +166,15 @@ def test_reach_approach_critic_and_fit_gap_probes_run_on_a_run_folder(tiny_run, 
     episodes = open_dataset(data).num_episodes
     out = run_tool("critic_probe", [run, "--data", data, "--batch", 32, "--split", 2], capsys, monkeypatch)
     assert "episodes [0, 2): P[Q(a) > Q(a_other)]" in out and f"episodes [2, {episodes}): P[Q(a)" in out
+
+    out = run_tool("actor_input_probe", [run, "--data", data, "--batch", 64, "--moved", 0], capsys, monkeypatch)
+    labels = re.findall(r"\[(.*?)\]: n (\d+);", out)
+    assert [label for label, _ in labels] == [
+        "all", "drawer to move >= 0.0 m", "data episode starts, goal its last frame", "evaluation, open goals",
+        "evaluation, close goals"]
+    assert labels[0][1] == labels[1][1] == "64"  # --moved 0: every transition's goal asks for a move of at least 0 m
+    assert int(labels[3][1]) + int(labels[4][1]) == 2  # the run's two evaluation goals, each in one direction
+    assert len(re.findall(r"g\.drawer \d\.\d{3}", out)) == 5
 
     out = run_tool("fit_gap", [run], capsys, monkeypatch)
     assert out.startswith("run: step 10; BC train") and out.rstrip().endswith(f"success {report['success_rate']:.2f}")

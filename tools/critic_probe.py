@@ -12,19 +12,10 @@ import argparse
 import numpy as np
 import torch
 
-from crl.algorithms import module_class
+from crl.algorithms import module_from_checkpoint
 from crl.data.datamodule import gather_batch
 from crl.data.format import open_dataset
 from crl.data.sampling import TransitionSampler
-from crl.policy import load_checkpoint
-
-
-def load_module(run_dir: str):
-    ckpt = load_checkpoint(f"{run_dir}/checkpoints/last.ckpt")
-    hp = ckpt["hyper_parameters"]
-    module = module_class(hp["config"]["algo"]["method"])(**hp).eval()
-    module.load_state_dict(ckpt["state_dict"])
-    return module
 
 
 @torch.no_grad()
@@ -56,7 +47,7 @@ def main() -> None:
     sets = {"all episodes": np.arange(n)} if args.split is None else {
         f"episodes [0, {args.split})": np.arange(args.split), f"episodes [{args.split}, {n})": np.arange(args.split, n)}
     for run in args.runs:
-        module = load_module(run)
+        module = module_from_checkpoint(f"{run}/checkpoints/last.ckpt")
         data_cfg, obs = module.hparams["config"]["data"], module.hparams["config"]["task"]["obs"]
         for label, episodes in sets.items():
             # the relabelling and observations the run trained on
