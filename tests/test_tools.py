@@ -170,11 +170,13 @@ def test_reach_approach_critic_and_fit_gap_probes_run_on_a_run_folder(tiny_run, 
     out = run_tool("actor_input_probe", [run, "--data", data, "--batch", 64, "--moved", 0], capsys, monkeypatch)
     labels = re.findall(r"\[(.*?)\]: n (\d+);", out)
     assert [label for label, _ in labels] == [
-        "all", "drawer to move >= 0.0 m", "data episode starts, goal its last frame", "evaluation, open goals",
-        "evaluation, close goals"]
+        "all", "drawer to move >= 0.0 m", "data episode starts, goal its last frame",
+        "data episode starts, episodes it trained on", "data episode starts, episodes it did not train on",
+        "evaluation, open goals", "evaluation, close goals"]
     assert labels[0][1] == labels[1][1] == "64"  # --moved 0: every transition's goal asks for a move of at least 0 m
-    assert int(labels[3][1]) + int(labels[4][1]) == 2  # the run's two evaluation goals, each in one direction
-    assert len(re.findall(r"g\.drawer \d\.\d{3}", out)) == 5
+    # --moved 0: every episode's start, each of them a training or a held-out one
+    assert int(labels[2][1]) == int(labels[3][1]) + int(labels[4][1]) == episodes and int(labels[4][1]) > 0
+    assert int(labels[5][1]) + int(labels[6][1]) == 2  # the run's two evaluation goals, each in one direction
 
     out = run_tool("fit_gap", [run], capsys, monkeypatch)
     assert out.startswith("run: step 10; BC train") and out.rstrip().endswith(f"success {report['success_rate']:.2f}")

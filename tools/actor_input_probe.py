@@ -11,7 +11,8 @@ is reported whole and on its transitions whose goal asks the drawer to move (`--
 state's opening and the goal's), where the goal's drawer is what the action should follow; then on the run's own
 evaluation pairs (the scene at each episode's start and its goal; no data action there), the open goals and the
 close goals apart, where the permutation mixes the two directions' goals, beside the data's own version of them: the
-first frame of each data episode that moves the drawer, its goal the episode's last frame. Used for the
+first frame of each data episode that moves the drawer, its goal the episode's last frame (all of them, then those
+of the run's own training episodes and the rest apart). Used for the
 paper-sized-dataset diagnosis in docs/dataset-size.md:
 
     python tools/actor_input_probe.py runs/a runs/b --data ~/.cache/crl/datasets/<key>
@@ -23,7 +24,7 @@ import torch
 
 from crl.algorithms import module_from_checkpoint
 from crl.config import from_container
-from crl.data.datamodule import gather_batch
+from crl.data.datamodule import GoalDataModule, gather_batch
 from crl.data.format import open_dataset
 from crl.data.sampling import TransitionSampler
 from crl.tasks import load_task
@@ -90,10 +91,15 @@ def main() -> None:
         moving = np.abs(states[last, DRAWER] - states[first, DRAWER]) >= args.moved
         starts = {"observation": first[moving], "next_observation": first[moving] + 1, "goal": last[moving]}
         batch = module.prepare_batch(gather_batch(data, starts, obs_kind))
-        rows = torch.ones(int(moving.sum()), dtype=torch.bool)
-        order = torch.from_numpy(np.random.default_rng(1).permutation(len(rows)))
-        line = probe(module.actor, batch["observation"], batch["goal"], order, rows, batch["action"])
-        print(f"{run} [data episode starts, goal its last frame]: {line}", flush=True)
+        order = torch.from_numpy(np.random.default_rng(1).permutation(int(moving.sum())))
+        # the run's own training episodes (its seed's split and data.fraction), to tell recall from generalisation
+        trained = np.isin(np.arange(data.num_episodes), GoalDataModule.from_config(args.data, cfg).train_episodes)
+        trained = torch.from_numpy(trained[moving])
+        for label, rows in (("data episode starts, goal its last frame", torch.ones_like(trained)),
+                            ("data episode starts, episodes it trained on", trained),
+                            ("data episode starts, episodes it did not train on", ~trained)):
+            line = probe(module.actor, batch["observation"], batch["goal"], order, rows, batch["action"])
+            print(f"{run} [{label}]: {line}", flush=True)
         pairs = load_task(cfg.task).make_env(cfg.task).eval_set  # the run's own evaluation (start, goal) pairs
         starts, goals = (torch.from_numpy(np.stack([p[i].vector() for p in pairs])) for i in (0, 1))
         order = torch.from_numpy(np.random.default_rng(1).permutation(len(pairs)))
