@@ -12,8 +12,8 @@ state's opening and the goal's), where the goal's drawer is what the action shou
 evaluation pairs (the scene at each episode's start and its goal; no data action there), the open goals and the
 close goals apart, where the permutation mixes the two directions' goals, beside the data's own version of them: the
 first frame of each data episode that moves the drawer, its goal the episode's last frame (all of them, then those
-of the run's own training episodes and the rest apart). Used for the
-paper-sized-dataset diagnosis in docs/dataset-size.md:
+of the run's own training episodes and the rest apart). Used for the paper-sized-dataset diagnosis in
+docs/dataset-size.md:
 
     python tools/actor_input_probe.py runs/a runs/b --data ~/.cache/crl/datasets/<key>
 """
@@ -59,7 +59,7 @@ def probe(actor, obs: torch.Tensor, goal: torch.Tensor, order: torch.Tensor, row
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", help="run folders of state-based stable CRL trainings on drawer")
+    parser.add_argument("runs", nargs="+", help="run folders of state-based drawer trainings (any method)")
     parser.add_argument("--data", required=True, help="dataset folder")
     parser.add_argument("--batch", type=int, default=8192)
     parser.add_argument("--moved", type=float, default=0.02, help="m of drawer travel the goal asks for")
