@@ -1,6 +1,7 @@
 """The five tabletop tasks: construction, determinism, success rules, primitives, oracle, data and bad input."""
 
 import functools
+import itertools
 import json
 
 import numpy as np
@@ -14,9 +15,21 @@ from tasks.tabletop import TASK_NAMES, specs
 from tasks.tabletop.analysis import dataset_report
 from tasks.tabletop.env import DEFAULTS, TabletopEnv
 from tasks.tabletop.primitives import CloseDrawer, OpenDrawer, Pick, PlanPolicy, PushBlock, Reach, random_arm
-from tasks.tabletop.scene import STATE_DIM
+from tasks.tabletop.scene import STATE_DIM, STATE_PARTS, SceneState
 
 STEPS = np.array([[1, 0, -1, 0, 1], [0, 1, 0, 0.5, -1], [-1, -1, 1, -0.5, -1], [0.3, 0.2, -0.4, 0, 1]], np.float32)
+
+
+def test_the_state_parts_tile_the_vector_in_order_and_name_each_field_there():
+    scene = SceneState(ee=np.array([0.1, 0.2, 0.3]), yaw=0.4, gripper=0.5, drawer=0.06,
+                       block=np.array([0.7, 0.8, 0.9]), cube=np.array([1.0, 1.1, 1.2]))
+    v = scene.vector()
+    parts = list(STATE_PARTS.values())
+    assert parts[0].start == 0 and parts[-1].stop == STATE_DIM == len(v)
+    assert all(a.stop == b.start for a, b in itertools.pairwise(parts))  # no gap, no overlap
+    for name, where in STATE_PARTS.items():
+        np.testing.assert_allclose(v[where], np.atleast_1d(getattr(scene, name)), rtol=1e-6)
+    np.testing.assert_array_equal(SceneState.from_vector(v).vector(), v)
 
 
 def _rollout(task):

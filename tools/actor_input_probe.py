@@ -28,10 +28,9 @@ from crl.data.datamodule import GoalDataModule, gather_batch
 from crl.data.format import open_dataset
 from crl.data.sampling import TransitionSampler
 from crl.tasks import load_task
+from tasks.tabletop.scene import STATE_PARTS
 
-PARTS = {"ee": slice(0, 3), "yaw": slice(3, 4), "gripper": slice(4, 5), "drawer": slice(5, 6),
-         "block": slice(6, 9), "cube": slice(9, 12)}  # tasks.tabletop.scene.SceneState.vector's layout
-DRAWER = PARTS["drawer"].start
+DRAWER = STATE_PARTS["drawer"].start
 
 
 def permuted(x: torch.Tensor, part: slice, order: torch.Tensor) -> torch.Tensor:
@@ -48,8 +47,8 @@ def probe(actor, obs: torch.Tensor, goal: torch.Tensor, order: torch.Tensor, row
     the mean action's length first, and with the data's actions their spread and the actor's distance from them."""
     mean = actor(obs, goal)
     shift = lambda o, g: (actor(o, g) - mean)[rows].norm(dim=-1).mean().item()  # noqa: E731
-    moves = [f"s.{name} {shift(permuted(obs, part, order), goal):.3f}" for name, part in PARTS.items()]
-    moves += [f"g.{name} {shift(obs, permuted(goal, part, order)):.3f}" for name, part in PARTS.items()]
+    moves = [f"s.{name} {shift(permuted(obs, part, order), goal):.3f}" for name, part in STATE_PARTS.items()]
+    moves += [f"g.{name} {shift(obs, permuted(goal, part, order)):.3f}" for name, part in STATE_PARTS.items()]
     head = f"n {int(rows.sum())}; |mu| {mean[rows].norm(dim=-1).mean().item():.3f}; "
     if action is not None:
         spread = (action - action[order])[rows].norm(dim=-1).mean().item()

@@ -51,7 +51,9 @@ class SceneState:
     @classmethod
     def from_vector(cls, v: np.ndarray) -> SceneState:
         v = np.asarray(v, float)
-        return cls(v[0:3].copy(), float(v[3]), float(v[4]), float(v[5]), v[6:9].copy(), v[9:12].copy())
+        part = {name: v[where] for name, where in STATE_PARTS.items()}
+        return cls(part["ee"].copy(), float(part["yaw"][0]), float(part["gripper"][0]), float(part["drawer"][0]),
+                   part["block"].copy(), part["cube"].copy())
 
     def with_(self, **changes) -> SceneState:
         return replace(self, **changes)
@@ -62,6 +64,9 @@ class SceneState:
 
 
 STATE_DIM = 12
+# where each field lies in `SceneState.vector()`, for code that reads state observations by part
+STATE_PARTS = {"ee": slice(0, 3), "yaw": slice(3, 4), "gripper": slice(4, 5), "drawer": slice(5, 6),
+               "block": slice(6, 9), "cube": slice(9, 12)}
 CUBE_IN_HAND = np.array([0.0, 0.0, -0.008])  # cube centre relative to the end effector when held
 
 
