@@ -83,6 +83,16 @@ def test_split_is_by_episode_disjoint_and_reproducible():
     assert len(split_episodes(10, 0.0, seed=0)[1]) == 0
 
 
+def test_a_fraction_keeps_a_seeded_share_of_the_training_episodes_and_the_same_validation_ones():
+    full_train, full_val = split_episodes(100, 0.05, seed=3)
+    train, val = split_episodes(100, 0.05, seed=3, fraction=0.2)
+    assert np.array_equal(val, full_val) and len(train) == 19  # round(0.2 * 95)
+    assert set(train) <= set(full_train) and np.array_equal(train, np.sort(train))
+    assert not np.array_equal(train, full_train[:19])  # a random share, not the first episodes
+    assert np.array_equal(split_episodes(100, 0.05, seed=3, fraction=0.2)[0], train)
+    assert len(split_episodes(100, 0.05, seed=3, fraction=0.001)[0]) == 1  # never no episode
+
+
 def test_sampler_refuses_empty_splits_and_one_frame_episodes():
     with pytest.raises(ValueError, match="^TransitionSampler needs at least one episode$"):
         TransitionSampler(np.array([0, 5]), np.array([], dtype=np.int64), "geometric", 0.9)

@@ -24,9 +24,9 @@ import torch
 
 from crl.algorithms import module_from_checkpoint
 from crl.config import from_container
-from crl.data.datamodule import GoalDataModule, gather_batch
+from crl.data.datamodule import gather_batch
 from crl.data.format import open_dataset
-from crl.data.sampling import TransitionSampler
+from crl.data.sampling import TransitionSampler, split_episodes
 from crl.tasks import load_task
 from tasks.tabletop.scene import STATE_PARTS
 
@@ -92,7 +92,8 @@ def main() -> None:
         batch = module.prepare_batch(gather_batch(data, starts, obs_kind))
         order = torch.from_numpy(np.random.default_rng(1).permutation(int(moving.sum())))
         # the run's own training episodes (its seed's split and data.fraction), to tell recall from generalisation
-        trained = np.isin(np.arange(data.num_episodes), GoalDataModule.from_config(args.data, cfg).train_episodes)
+        train, _ = split_episodes(data.num_episodes, cfg.data.val_fraction, cfg.seed, cfg.data.fraction)
+        trained = np.isin(np.arange(data.num_episodes), train)
         trained = torch.from_numpy(trained[moving])
         for label, rows in (("data episode starts, goal its last frame", torch.ones_like(trained)),
                             ("data episode starts, episodes it trained on", trained),

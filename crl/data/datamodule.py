@@ -123,11 +123,8 @@ class GoalDataModule(L.LightningDataModule):
         if obs == "state" and (self.dataset.state.ndim != 2 or self.dataset.state.shape[1] == 0):
             raise DatasetError(f"{self.path / 'state.npy'}: field 'state' has shape {self.dataset.state.shape}, so "
                                "this dataset has no state observations for task.obs=state; valid here: task.obs=image")
-        self.train_episodes, self.val_episodes = split_episodes(self.dataset.num_episodes, val_fraction, seed)
-        if fraction < 1.0:  # a seeded subset, not the first episodes: collection order follows the primitives
-            keep = max(1, round(fraction * len(self.train_episodes)))
-            rng = np.random.default_rng([seed, 104729])
-            self.train_episodes = np.sort(rng.permutation(self.train_episodes)[:keep])
+        self.train_episodes, self.val_episodes = split_episodes(self.dataset.num_episodes, val_fraction, seed,
+                                                                fraction)
         self.action_stats = action_statistics(self.dataset, self.train_episodes) if normalize_actions else None
         self.state_stats = field_statistics(self.dataset, self.train_episodes, "state") if obs == "state" else None
 

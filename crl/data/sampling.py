@@ -70,12 +70,19 @@ class TransitionSampler:
                 "initial_observation": self.episode_start[pick]}
 
 
-def split_episodes(num_episodes: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Train/validation split by episode (so validation frames are never neighbours of training frames)."""
+def split_episodes(num_episodes: int, val_fraction: float, seed: int,
+                   fraction: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Train/validation split by episode (so validation frames are never neighbours of training frames); with
+    `fraction` < 1 (`data.fraction`) the training episodes are a seeded subset of that share, the validation ones
+    stay as they are, so runs on any share are validated alike."""
     order = np.random.default_rng([seed, 7919]).permutation(num_episodes)
     num_val = int(round(val_fraction * num_episodes))
     if val_fraction > 0 and num_episodes >= 2:
         num_val = min(max(num_val, 1), num_episodes - 1)
     else:
         num_val = 0
-    return np.sort(order[num_val:]), np.sort(order[:num_val])
+    train, val = np.sort(order[num_val:]), np.sort(order[:num_val])
+    if fraction < 1.0:  # a seeded subset, not the first episodes: collection order follows the primitives
+        keep = max(1, round(fraction * len(train)))
+        train = np.sort(np.random.default_rng([seed, 104729]).permutation(train)[:keep])
+    return train, val
