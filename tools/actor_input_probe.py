@@ -56,6 +56,15 @@ def probe(actor, obs: torch.Tensor, goal: torch.Tensor, order: torch.Tensor, row
     return head + "moves: " + ", ".join(moves)
 
 
+def drawer_episode_starts(data, moved: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The episodes that move the drawer by `moved` m or more, and frame indices of their first frame as the
+    observation and their last as the goal: the data's version of an evaluation episode, with the script's action."""
+    first, last = data.episode_bounds[:-1], data.episode_bounds[1:] - 1
+    moving = np.abs(data.state[last, DRAWER] - data.state[first, DRAWER]) >= moved
+    return np.flatnonzero(moving), {"observation": first[moving], "next_observation": first[moving] + 1,
+                                    "goal": last[moving]}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders of state-based drawer trainings (any method)")
@@ -65,47 +74,40 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     data = open_dataset(args.data)
+    episodes, starts = drawer_episode_starts(data, args.moved)
+    start_frames = gather_batch(data, starts, "state")
+    start_order = torch.from_numpy(np.random.default_rng(1).permutation(len(episodes)))
     for run in args.runs:
         module = module_from_checkpoint(f"{run}/checkpoints/last.ckpt")
         cfg = from_container(module.hparams["config"])
-        data_cfg, obs_kind = module.hparams["config"]["data"], module.hparams["config"]["task"]["obs"]
-        if obs_kind != "state":
-            raise SystemExit(f"{run}: task.obs is {obs_kind!r}; this probe reads state observations")
-        # the same transitions and permutation for every run: its differences are the actors'
-        sampler = TransitionSampler(data.episode_bounds, np.arange(data.num_episodes), data_cfg["goal_sampling"],
-                                    data_cfg["goal_discount"])
+        if cfg.task.obs.value != "state":
+            raise SystemExit(f"{run}: task.obs is {cfg.task.obs.value!r}; this probe reads state observations")
+        # the same transitions and permutation for every run of one relabelling: its differences are the actors'
+        sampler = TransitionSampler(data.episode_bounds, np.arange(data.num_episodes), cfg.data.goal_sampling,
+                                    cfg.data.goal_discount)
         indices = sampler.sample(np.random.default_rng(0), args.batch)
-        batch = module.prepare_batch(gather_batch(data, indices, obs_kind, module.batch_fields))
+        batch = module.prepare_batch(gather_batch(data, indices, "state", module.batch_fields))
         obs, goal, action = batch["observation"], batch["goal"], batch["action"]
         order = torch.from_numpy(np.random.default_rng(1).permutation(len(obs)))
         travel = (goal[:, DRAWER] - obs[:, DRAWER]).abs()
         for label, rows in (("all", torch.ones(len(obs), dtype=torch.bool)),
                             (f"drawer to move >= {args.moved} m", travel >= args.moved)):
             print(f"{run} [{label}]: {probe(module.actor, obs, goal, order, rows, action)}", flush=True)
-        # the data's own episode starts, the goal the episode's last frame, on the episodes that move the drawer:
-        # the data's version of an evaluation episode, with the action the script took
-        bounds = data.episode_bounds
-        first, last = bounds[:-1], bounds[1:] - 1
-        states = np.asarray(data.state)
-        moving = np.abs(states[last, DRAWER] - states[first, DRAWER]) >= args.moved
-        starts = {"observation": first[moving], "next_observation": first[moving] + 1, "goal": last[moving]}
-        batch = module.prepare_batch(gather_batch(data, starts, obs_kind))
-        order = torch.from_numpy(np.random.default_rng(1).permutation(int(moving.sum())))
         # the run's own training episodes (its seed's split and data.fraction), to tell recall from generalisation
         train, _ = split_episodes(data.num_episodes, cfg.data.val_fraction, cfg.seed, cfg.data.fraction)
-        trained = np.isin(np.arange(data.num_episodes), train)
-        trained = torch.from_numpy(trained[moving])
+        trained = torch.from_numpy(np.isin(episodes, train))
+        batch = module.prepare_batch(start_frames)
         for label, rows in (("data episode starts, goal its last frame", torch.ones_like(trained)),
                             ("data episode starts, episodes it trained on", trained),
                             ("data episode starts, episodes it did not train on", ~trained)):
-            line = probe(module.actor, batch["observation"], batch["goal"], order, rows, batch["action"])
+            line = probe(module.actor, batch["observation"], batch["goal"], start_order, rows, batch["action"])
             print(f"{run} [{label}]: {line}", flush=True)
         pairs = load_task(cfg.task).make_env(cfg.task).eval_set  # the run's own evaluation (start, goal) pairs
-        starts, goals = (torch.from_numpy(np.stack([p[i].vector() for p in pairs])) for i in (0, 1))
+        scenes, goals = (torch.from_numpy(np.stack([p[i].vector() for p in pairs])) for i in (0, 1))
         order = torch.from_numpy(np.random.default_rng(1).permutation(len(pairs)))
-        opening = goals[:, DRAWER] > starts[:, DRAWER]
+        opening = goals[:, DRAWER] > scenes[:, DRAWER]
         for label, rows in (("evaluation, open goals", opening), ("evaluation, close goals", ~opening)):
-            print(f"{run} [{label}]: {probe(module.actor, starts, goals, order, rows)}", flush=True)
+            print(f"{run} [{label}]: {probe(module.actor, scenes, goals, order, rows)}", flush=True)
 
 
 if __name__ == "__main__":
