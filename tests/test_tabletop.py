@@ -12,7 +12,7 @@ from crl.data.format import DatasetWriter, open_dataset
 from tasks.collect import main as collect_main
 from tasks.oracle import run_oracle
 from tasks.tabletop import TASK_NAMES, specs
-from tasks.tabletop.analysis import dataset_report
+from tasks.tabletop.analysis import dataset_report, drawer_episode_starts
 from tasks.tabletop.env import DEFAULTS, TabletopEnv
 from tasks.tabletop.primitives import CloseDrawer, OpenDrawer, Pick, PlanPolicy, PushBlock, Reach, random_arm
 from tasks.tabletop.scene import STATE_DIM, STATE_PARTS, SceneState
@@ -356,3 +356,19 @@ def test_every_task_passes_gymnasiums_checker_and_is_registered(name):
     nxt, *_ = env.step(env.action_space.sample())
     assert nxt["goal_image"].any()
     env.close()
+
+
+def test_drawer_episode_starts_pick_the_episodes_that_move_the_drawer_far_enough(tmp_path):
+    start = specs.evaluation_set("drawer", 1, DEFAULTS["eval_seed"])[0][0]
+    openings = [0.0, 0.05, 0.0]  # each episode's drawer travel, first frame to last
+    with DatasetWriter(tmp_path / "d", task="t", image_size=4, state_dim=STATE_DIM,
+                       action_low=-np.ones(5), action_high=np.ones(5)) as w:
+        for travel in openings:
+            frames = [start, start, start.with_(drawer=start.drawer + travel)]
+            w.add_episode(image=np.zeros((3, 4, 4, 3), np.uint8), state=np.stack([f.vector() for f in frames]),
+                          action=np.zeros((3, 5), np.float32))
+    data = open_dataset(tmp_path / "d")
+    episodes, frames = drawer_episode_starts(data, moved=0.02)
+    assert episodes.tolist() == [1]  # episode 1 alone moves the drawer 2 cm or more; its frames are 3, 4, 5
+    assert {k: v.tolist() for k, v in frames.items()} == {"observation": [3], "next_observation": [4], "goal": [5]}
+    assert drawer_episode_starts(data, moved=0.0)[0].tolist() == [0, 1, 2]

@@ -104,6 +104,31 @@ def test_permuting_one_part_takes_that_part_from_the_other_rows_and_keeps_the_re
     assert torch.equal(out[:, keep], x[:, keep]) and torch.equal(x[0], torch.arange(12.0))  # x itself untouched
 
 
+class LinearTwins(torch.nn.Module):
+    """A critic of two heads linear in the action: f_0 = a . w0, f_1 = a . w1 + 1 (obs and goal ignored)."""
+
+    def forward(self, obs, action, goal):
+        return torch.stack([action @ torch.tensor([1.0, 0.0]), action @ torch.tensor([0.0, 2.0]) + 1], dim=-1)
+
+
+def test_the_critic_gradient_is_the_minimum_heads_own_gradient_per_row():
+    action = torch.tensor([[0.0, 0.0], [3.0, 0.0]])  # row 0: head 0 is lower (0 < 1); row 1: head 1 (1 < 3)
+    q, grad = tool("critic_pull_probe").q_and_gradient(LinearTwins(), None, None, action)
+    assert torch.equal(q, torch.tensor([0.0, 1.0]))
+    assert torch.equal(grad, torch.tensor([[1.0, 0.0], [0.0, 2.0]]))
+
+
+def test_the_pull_line_scores_the_actor_against_its_target_and_weighs_the_two_terms():
+    mean, target = torch.zeros(1, 2), torch.tensor([[-2.0, 0.0]])  # the data's action: 2 along -x
+    line = tool("critic_pull_probe").pull_line(LinearTwins(), torch.zeros(1, 1), None, mean, target, 0.5, 1.0)
+    # at mu = 0 head 0 is the minimum (0 < 1): Q(mu) 0, dQ/da = (1, 0), pointing away from the target (cos -1);
+    # Q(target) = min(-2, 1) = -2; Q pull 0.5 * 1 against BC pull 0.5 * 2 / 1^2
+    assert line == ("n 1; Q(mu) 0.00, |dQ/da| 1.00; Q(mu) - Q(target) +2.00, mu higher 1.00; "
+                    "cos(dQ/da, target - mu) -1.00 (median -1.00), |target - mu| 2.00; Q pull / BC pull 0.50 (median)")
+    assert tool("critic_pull_probe").pull_line(LinearTwins(), torch.zeros(1, 1), None, mean, None) == (
+        "n 1; Q(mu) 0.00, |dQ/da| 1.00")
+
+
 def test_fit_gap_averages_the_last_training_logs_against_the_last_validation(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
@@ -180,3 +205,18 @@ def test_reach_approach_critic_and_fit_gap_probes_run_on_a_run_folder(tiny_run, 
 
     out = run_tool("fit_gap", [run], capsys, monkeypatch)
     assert out.startswith("run: step 10; BC train") and out.rstrip().endswith(f"success {report['success_rate']:.2f}")
+
+
+def test_critic_pull_probe_judges_each_actor_under_one_critic(tiny_run, capsys, monkeypatch):
+    run, data, _ = tiny_run
+    out = run_tool("critic_pull_probe", [run, "--critic", run, "--reference", run, "--data", data, "--batch", 64,
+                                         "--moved", 0], capsys, monkeypatch)
+    lines = out.splitlines()
+    assert lines[0].startswith(f"critic of {run} (lambda ") and lines[0].endswith(f"{run}'s mean action")
+    found = [re.match(rf"{re.escape(str(run))} \[(.*?)\]: n (\d+)", line).groups() for line in lines[1:]]
+    assert [label for label, _ in found] == [
+        "data, drawer to move >= 0.0 m", "data episode starts, goal its last frame", "evaluation, open goals",
+        "evaluation, close goals"]
+    assert "Q pull / BC pull" in lines[1] and "Q pull" not in lines[3] + lines[4]
+    evaluated = [line for line, (_, n) in zip(lines[3:], found[2:], strict=True) if n != "0"]
+    assert evaluated and all("|target - mu| 0.00" in line for line in evaluated)  # the actor is its own reference

@@ -28,6 +28,7 @@ from crl.data.datamodule import gather_batch
 from crl.data.format import open_dataset
 from crl.data.sampling import TransitionSampler, split_episodes
 from crl.tasks import load_task
+from tasks.tabletop.analysis import drawer_episode_starts
 from tasks.tabletop.scene import STATE_PARTS
 
 DRAWER = STATE_PARTS["drawer"].start
@@ -54,15 +55,6 @@ def probe(actor, obs: torch.Tensor, goal: torch.Tensor, order: torch.Tensor, row
         spread = (action - action[order])[rows].norm(dim=-1).mean().item()
         head += f"data action spread {spread:.3f}, |mu - a| {(mean - action)[rows].norm(dim=-1).mean().item():.3f}; "
     return head + "moves: " + ", ".join(moves)
-
-
-def drawer_episode_starts(data, moved: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """The episodes that move the drawer by `moved` m or more, and frame indices of their first frame as the
-    observation and their last as the goal: the data's version of an evaluation episode, with the script's action."""
-    first, last = data.episode_bounds[:-1], data.episode_bounds[1:] - 1
-    moving = np.abs(data.state[last, DRAWER] - data.state[first, DRAWER]) >= moved
-    return np.flatnonzero(moving), {"observation": first[moving], "next_observation": first[moving] + 1,
-                                    "goal": last[moving]}
 
 
 def main() -> None:

@@ -17,7 +17,7 @@ import numpy as np
 from crl.data.format import open_dataset
 from tasks.tabletop import specs
 from tasks.tabletop.env import DEFAULTS
-from tasks.tabletop.scene import SceneState
+from tasks.tabletop.scene import STATE_PARTS, SceneState
 
 
 def dataset_report(path: str | Path, num_goals: int = 50, eval_seed: int = DEFAULTS["eval_seed"]) -> dict[str, Any]:
@@ -48,3 +48,14 @@ def dataset_report(path: str | Path, num_goals: int = 50, eval_seed: int = DEFAU
         report["completions"][task] = completes
         report["goal_reaches"][task] = reaches
     return report
+
+
+def drawer_episode_starts(data, moved: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The episodes of an opened dataset that move the drawer by `moved` m or more, and frame indices of their first
+    frame as the observation and their last as the goal: the data's version of an evaluation episode, with the
+    script's first action. Read from the (memory-mapped) states at those frames only."""
+    drawer = STATE_PARTS["drawer"].start
+    first, last = data.episode_bounds[:-1], data.episode_bounds[1:] - 1
+    moving = np.abs(data.state[last, drawer] - data.state[first, drawer]) >= moved
+    return np.flatnonzero(moving), {"observation": first[moving], "next_observation": first[moving] + 1,
+                                    "goal": last[moving]}
