@@ -12,7 +12,7 @@ from crl.data.format import DatasetWriter, open_dataset
 from tasks.collect import main as collect_main
 from tasks.oracle import run_oracle
 from tasks.tabletop import TASK_NAMES, specs
-from tasks.tabletop.analysis import dataset_report, drawer_episode_starts
+from tasks.tabletop.analysis import dataset_report, drawer_episode_starts, evaluation_start_states
 from tasks.tabletop.env import DEFAULTS, TabletopEnv
 from tasks.tabletop.primitives import CloseDrawer, OpenDrawer, Pick, PlanPolicy, PushBlock, Reach, random_arm
 from tasks.tabletop.scene import STATE_DIM, STATE_PARTS, SceneState
@@ -372,3 +372,12 @@ def test_drawer_episode_starts_pick_the_episodes_that_move_the_drawer_far_enough
     assert episodes.tolist() == [1]  # episode 1 alone moves the drawer 2 cm or more; its frames are 3, 4, 5
     assert {k: v.tolist() for k, v in frames.items()} == {"observation": [3], "next_observation": [4], "goal": [5]}
     assert drawer_episode_starts(data, moved=0.0)[0].tolist() == [0, 1, 2]
+
+
+def test_evaluation_start_states_stack_the_pairs_and_mark_the_goals_that_open_the_drawer():
+    start = specs.evaluation_set("drawer", 1, DEFAULTS["eval_seed"])[0][0]
+    pairs = [(start, start.with_(drawer=start.drawer + 0.1)), (start.with_(drawer=0.1), start.with_(drawer=0.0))]
+    scenes, goals, opening = evaluation_start_states(pairs)
+    assert scenes.shape == goals.shape == (2, STATE_DIM) and scenes.dtype == goals.dtype == np.float32
+    np.testing.assert_array_equal(goals[1], pairs[1][1].vector())
+    assert opening.tolist() == [True, False]

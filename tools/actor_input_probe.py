@@ -28,7 +28,7 @@ from crl.data.datamodule import gather_batch
 from crl.data.format import open_dataset
 from crl.data.sampling import TransitionSampler, split_episodes
 from crl.tasks import load_task
-from tasks.tabletop.analysis import drawer_episode_starts
+from tasks.tabletop.analysis import drawer_episode_starts, evaluation_start_states
 from tasks.tabletop.scene import STATE_PARTS
 
 DRAWER = STATE_PARTS["drawer"].start
@@ -95,9 +95,8 @@ def main() -> None:
             line = probe(module.actor, batch["observation"], batch["goal"], start_order, rows, batch["action"])
             print(f"{run} [{label}]: {line}", flush=True)
         pairs = load_task(cfg.task).make_env(cfg.task).eval_set  # the run's own evaluation (start, goal) pairs
-        scenes, goals = (torch.from_numpy(np.stack([p[i].vector() for p in pairs])) for i in (0, 1))
+        scenes, goals, opening = map(torch.from_numpy, evaluation_start_states(pairs))
         order = torch.from_numpy(np.random.default_rng(1).permutation(len(pairs)))
-        opening = goals[:, DRAWER] > scenes[:, DRAWER]
         for label, rows in (("evaluation, open goals", opening), ("evaluation, close goals", ~opening)):
             print(f"{run} [{label}]: {probe(module.actor, scenes, goals, order, rows)}", flush=True)
 

@@ -29,7 +29,7 @@ from crl.data.datamodule import gather_batch
 from crl.data.format import open_dataset
 from crl.data.sampling import TransitionSampler
 from crl.tasks import load_task
-from tasks.tabletop.analysis import drawer_episode_starts
+from tasks.tabletop.analysis import drawer_episode_starts, evaluation_start_states
 from tasks.tabletop.scene import STATE_PARTS
 
 DRAWER = STATE_PARTS["drawer"].start
@@ -94,9 +94,8 @@ def main() -> None:
                                              judge.batch_fields))
     rows = (batch["goal"][:, DRAWER] - batch["observation"][:, DRAWER]).abs() >= args.moved
     starts = judge.prepare_batch(gather_batch(data, drawer_episode_starts(data, args.moved)[1], "state"))
-    pairs = load_task(cfg.task).make_env(cfg.task).eval_set
-    scenes, goals = (torch.from_numpy(np.stack([p[i].vector() for p in pairs])).float() for i in (0, 1))
-    opening = goals[:, DRAWER] > scenes[:, DRAWER]
+    scenes, goals, opening = map(torch.from_numpy,
+                                 evaluation_start_states(load_task(cfg.task).make_env(cfg.task).eval_set))
     points = {  # label: observations, goals, the data's actions (None: the reference's mean action, if any)
         f"data, drawer to move >= {args.moved} m": (batch["observation"][rows], batch["goal"][rows],
                                                    batch["action"][rows]),

@@ -59,3 +59,11 @@ def drawer_episode_starts(data, moved: float) -> tuple[np.ndarray, dict[str, np.
     moving = np.abs(data.state[last, drawer] - data.state[first, drawer]) >= moved
     return np.flatnonzero(moving), {"observation": first[moving], "next_observation": first[moving] + 1,
                                     "goal": last[moving]}
+
+
+def evaluation_start_states(pairs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An evaluation's (start, goal) scene pairs as state observations: the starts, (N, 12), the goals, (N, 12), and
+    which goals open the drawer further than its start, (N,) bool (on `drawer`, the open goals; the rest close)."""
+    scenes, goals = (np.stack([p[i].vector() for p in pairs]).astype(np.float32) for i in (0, 1))
+    drawer = STATE_PARTS["drawer"].start
+    return scenes, goals, goals[:, drawer] > scenes[:, drawer]
