@@ -56,7 +56,8 @@ def pull_line(critic, obs: torch.Tensor, goal: torch.Tensor, mean: torch.Tensor,
     line = f"n {len(obs)}; Q(mu) {q.mean():.2f}, |dQ/da| {grad.norm(dim=-1).mean():.2f}"
     if target is None:
         return line
-    q_target, _ = q_and_gradient(critic, obs, goal, target)
+    with torch.no_grad():  # the target's score only: its gradient is not asked for
+        q_target = critic(obs, target, goal).min(dim=-1).values
     cosine = F.cosine_similarity(grad, target - mean, dim=-1)
     line += (f"; Q(mu) - Q(target) {(q - q_target).mean():+.2f}, mu higher {(q > q_target).float().mean():.2f}; "
              f"cos(dQ/da, target - mu) {cosine.mean():+.2f} (median {cosine.median():+.2f}), "
