@@ -1,6 +1,6 @@
 """Goal-reaching evaluation: roll a policy out on a task's fixed evaluation goals and judge success on state.
 
-    python -m crl.evaluate ckpt=runs/r1/checkpoints/last.ckpt [eval.num_goals=10] [out=eval.json]
+    python -m crl.evaluate ckpt=runs/r1/checkpoints/last.ckpt [eval.num_goals=10] [out=<dir>]
 
 Rollouts run `eval.batch_envs` environments in lockstep so the policy is called on batches.
 
