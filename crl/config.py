@@ -133,6 +133,8 @@ class AlgoConfig:
     policy_std: float = doc(0.15, "fixed standard deviation of the Gaussian policy")
     target_tau: float = doc(0.005, "Polyak rate of the target critic (TD objective)")
     max_importance_weight: float = doc(20.0, "clamp of the TD importance weight w = q/(1-q)")
+    actor_ema: float = doc(0.0, "decay of a moving average of the actor's weights that evaluation, the checkpoint's "
+                           "policy and export act with (e.g. 0.999); 0 = off, the authors' code: the last weights")
     actor_lr: float = doc(3e-4, "Adam learning rate of the actor")
     critic_lr: float = doc(3e-4, "Adam learning rate of the critic (of the value networks for the baselines); "
                            "stable_crl: 0 = a fixed critic, frozen (no gradient computed)")
@@ -413,6 +415,7 @@ def validate(cfg: DictConfig) -> None:
         (all(n is None or n >= 1 for n in (a.actor_mlp_width, a.actor_mlp_depth)),
          "algo.actor_mlp_width/actor_mlp_depth", "positive integers or null"),
         (a.policy_std > 0, "algo.policy_std", "a positive number"),
+        (0.0 <= a.actor_ema < 1.0, "algo.actor_ema", "a decay in [0, 1) (0 = no moving average)"),
         (0.0 < a.target_tau <= 1.0, "algo.target_tau", "a number in (0, 1]"),
         (
             len(a.cnn_channels) == len(a.cnn_kernels) == len(a.cnn_strides) == len(a.cnn_paddings) >= 1,

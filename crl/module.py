@@ -2,7 +2,8 @@
 
 One training step, as the authors' trainer does it: both losses are computed on the same batch before either
 network is stepped — the actor's (Eq. 5) and the critic's (Eq. 4, or Eq. 2 with `critic_objective=mc`) — then the
-actor is stepped, then the critic, then the target critic is Polyak-averaged.
+actor is stepped, then the critic, then the target critic is Polyak-averaged (and, with `algo.actor_ema`, the
+actor's moving average updated).
 
 Randomness of a step comes from one generator, drawn in a fixed order: the augmentation coin, the crop offsets
 (when the coin says crop), the actor's policy-action noise, then the noise of the TD target's next action a'.
@@ -20,6 +21,7 @@ import lightning as L
 import numpy as np
 import torch
 from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from crl.augment import maybe_random_crop
 from crl.config import ConfigError, CriticObjective, from_container
@@ -101,6 +103,29 @@ class GoalConditionedModule(L.LightningModule):
             load_resnet18_weights(module, weights)
         return module
 
+    # ------------------------------------------------------------------------------------------ the policy
+    def keep_actor_average(self) -> None:
+        """With `algo.actor_ema` = d > 0, an exponential moving average of the actor's weights,
+        theta_avg <- d theta_avg + (1 - d) theta after every actor step (the first step copies theta), kept beside
+        the actor that trains. The average is what `policy_actor` returns: evaluation, the checkpoint's policy and
+        export act with it. Behaviour cloning's closed-loop success swings between checkpoints a few thousand steps
+        apart far more than its evaluation noise (docs/dataset-size.md); the average is the usual remedy (Polyak &
+        Juditsky 1992). Subclasses call this once their actor is built; it holds no gradient, so no optimiser or DDP
+        reducer sees it."""
+        if self.algo.actor_ema > 0:
+            self.actor_average = AveragedModel(self.actor, multi_avg_fn=get_ema_multi_avg_fn(self.algo.actor_ema),
+                                               use_buffers=True).requires_grad_(False)
+
+    @property
+    def policy_actor(self) -> nn.Module:
+        """The actor that acts: the moving average of the actor's weights with `algo.actor_ema`, else the actor."""
+        average = getattr(self, "actor_average", None)
+        return self.actor if average is None else average.module
+
+    def update_actor_average(self) -> None:
+        if getattr(self, "actor_average", None) is not None:
+            self.actor_average.update_parameters(self.actor)
+
     # ----------------------------------------------------------------------------------------------- randomness
     def _generator(self, stream: int, index: int) -> torch.Generator:
         """Augmentation and action noise of a step depend only on (seed, stream, rank, step): resumes are exact,
@@ -166,6 +191,7 @@ class GoalConditionedModule(L.LightningModule):
         actor_opt.step()
         critic_opt.step()
         self.update_target()
+        self.update_actor_average()
         self.log_dict({f"train/{k}": v for k, v in metrics.items()}, on_step=True, on_epoch=False)
         self.log_dict({"loss/critic": loss_critic.detach(), "loss/actor": loss_actor.detach()}, prog_bar=True,
                       on_step=True, on_epoch=False, logger=False)
@@ -191,6 +217,7 @@ class StableCRL(GoalConditionedModule):
                  state_stats: dict | None = None, kind: str = "stable_crl"):
         super().__init__(config, obs_shape, action_dim, action_low, action_high, action_stats, state_stats, kind)
         self.actor, self.critic = build_networks(self.algo, tuple(obs_shape), action_dim, state_stats)
+        self.keep_actor_average()
         self.td = CriticObjective(self.algo.critic_objective) is CriticObjective.td
         if self.td:
             self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
@@ -326,7 +353,8 @@ class StableCRL(GoalConditionedModule):
         b = self.prepare_batch(batch)
         loss, metrics = self.critic_objective(b["observation"], b["action"], b["next_observation"], b["goal"],
                                               self._generator(_VAL_STREAM, batch_idx))
-        bc_loss = -self.actor.log_prob(self.actor(b["observation"], b["goal"]), b["action"]).mean()
+        actor = self.policy_actor  # the policy that is evaluated
+        bc_loss = -actor.log_prob(actor(b["observation"], b["goal"]), b["action"]).mean()
         metrics = metrics | {"critic/loss": loss, "actor/bc_loss": bc_loss}
         self.log_dict({f"val/{k}": v for k, v in metrics.items()}, on_step=False, on_epoch=True,
                       batch_size=b["action"].shape[0], sync_dist=True)  # averaged over the devices' shares

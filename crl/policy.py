@@ -162,7 +162,7 @@ class Policy(BasePolicy):
     @classmethod
     def from_module(cls, module, sample: bool, seed: int) -> Policy:
         hp = module.hparams
-        head = PolicyHead(module.actor, hp.action_low, hp.action_high, module.action_mean.cpu(),
+        head = PolicyHead(module.policy_actor, hp.action_low, hp.action_high, module.action_mean.cpu(),
                           module.action_std.cpu(), images=len(hp.obs_shape) == 3).to(module.device)  # shares the actor
         return cls(head, tuple(hp.obs_shape), sample, seed, hp.config)
 
@@ -186,7 +186,8 @@ class Policy(BasePolicy):
         obs_shape = tuple(hparams["obs_shape"])
         try:
             actor = build_actor(cfg.algo, obs_shape, hparams["action_dim"], hparams.get("state_stats"))
-            actor.load_state_dict(submodule_state(state, "actor"))
+            # with algo.actor_ema the policy is the actor's moving average (GoalConditionedModule.policy_actor)
+            actor.load_state_dict(submodule_state(state, "actor_average.module" if cfg.algo.actor_ema else "actor"))
         except (RuntimeError, ValueError, TypeError) as exc:
             first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise CheckpointError(f"{path}: actor weights do not match its config ({first_line})") from exc

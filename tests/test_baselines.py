@@ -257,6 +257,42 @@ def test_a_training_step_steps_the_values_and_moves_the_target_by_polyak_averagi
         torch.testing.assert_close(target, 0.5 * before + 0.5 * online)
 
 
+@pytest.mark.parametrize("algo", ["stable_crl", "gcbc", "wgcsl"])
+def test_the_actors_moving_average_is_updated_after_every_step_and_is_the_policy_that_acts(algo):
+    import lightning as L
+
+    from crl.policy import Policy
+
+    m = tiny(algo, "algo.actor_ema=0.75")
+    steps = []  # the training actor's weights after each step
+
+    class Record(L.Callback):
+        def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
+            steps.append([p.detach().clone() for p in module.actor.parameters()])
+
+    class OneBatch(torch.utils.data.IterableDataset):
+        def __iter__(self):
+            while True:
+                yield uint8_batch()
+
+    trainer = L.Trainer(max_steps=3, accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
+                        callbacks=[Record()])
+    trainer.fit(m, train_dataloaders=torch.utils.data.DataLoader(OneBatch(), batch_size=None))
+    expected = steps[0]  # the first update copies the weights
+    for weights in steps[1:]:
+        expected = [0.75 * e + 0.25 * w for e, w in zip(expected, weights, strict=True)]
+    average = list(m.actor_average.module.parameters())
+    for e, a in zip(expected, average, strict=True):
+        torch.testing.assert_close(a, e)
+    assert any(not torch.allclose(a, last) for a, last in zip(average, steps[-1], strict=True))
+    assert not any(p.requires_grad for p in m.actor_average.parameters())  # no optimiser or DDP reducer sees it
+    assert m.policy_actor is m.actor_average.module
+    assert Policy.from_module(m, sample=False, seed=0).head.actor is m.actor_average.module
+    plain = tiny(algo)
+    assert plain.policy_actor is plain.actor and not hasattr(plain, "actor_average")
+
+
 # --------------------------------------------------------------------------------------------------------- CLI
 @pytest.mark.parametrize("algo", BASELINES)
 def test_each_baseline_trains_and_evaluates_through_the_cli(algo, smoke_args, tmp_path):

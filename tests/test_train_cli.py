@@ -146,6 +146,29 @@ def test_mc_objective_and_prior_baseline_train(smoke_args, tmp_path):
         assert ("target_critic.encoder.net.0.weight" in ckpt["state_dict"]) == (algo == "prior_crl")
 
 
+def test_with_a_moving_average_of_the_actor_the_checkpoints_policy_is_the_average_and_resumes_keep_it(smoke_args,
+                                                                                                      tmp_path):
+    from crl.algorithms import module_from_checkpoint
+    from crl.policy import Policy
+
+    straight = [a for a in smoke_args if not a.startswith("run_dir=")] + ["algo.actor_ema=0.9", "logger=none",
+                                                                         "eval.num_goals=2"]
+    assert main([*straight, f"run_dir={tmp_path / 'straight'}", "trainer.max_steps=12"]) == 0
+    assert main([*straight, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=6"]) == 0
+    ckpt = tmp_path / "split/checkpoints/last.ckpt"
+    assert main([*straight, f"run_dir={tmp_path / 'split'}", "trainer.max_steps=12", f"ckpt_path={ckpt}"]) == 0
+    a, b = _params(tmp_path / "straight/checkpoints/last.ckpt"), _params(ckpt)
+    assert int(b["actor_average.n_averaged"]) == 12  # one update per step, across the resume
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    module = module_from_checkpoint(ckpt)
+    policy = Policy.from_checkpoint(ckpt)
+    for acting, average in zip(policy.head.actor.parameters(), module.actor_average.module.parameters(), strict=True):
+        torch.testing.assert_close(acting, average, rtol=0, atol=0)
+    assert any(not torch.equal(x, y) for x, y in zip(module.actor_average.module.parameters(),
+                                                     module.actor.parameters(), strict=True))
+
+
 def test_evaluate_cli_on_a_checkpoint(smoke_args, tmp_path, capsys):
     from crl.evaluate import main as evaluate_main
 

@@ -84,7 +84,7 @@ def main() -> None:
         travel = (goal[:, DRAWER] - obs[:, DRAWER]).abs()
         for label, rows in (("all", torch.ones(len(obs), dtype=torch.bool)),
                             (f"drawer to move >= {args.moved} m", travel >= args.moved)):
-            print(f"{run} [{label}]: {probe(module.actor, obs, goal, order, rows, action)}", flush=True)
+            print(f"{run} [{label}]: {probe(module.policy_actor, obs, goal, order, rows, action)}", flush=True)
         # the run's own training episodes (its seed's split and data.fraction), to tell recall from generalisation
         train, _ = split_episodes(data.num_episodes, cfg.data.val_fraction, cfg.seed, cfg.data.fraction)
         trained = torch.from_numpy(np.isin(episodes, train))
@@ -92,13 +92,13 @@ def main() -> None:
         for label, rows in (("data episode starts, goal its last frame", torch.ones_like(trained)),
                             ("data episode starts, episodes it trained on", trained),
                             ("data episode starts, episodes it did not train on", ~trained)):
-            line = probe(module.actor, batch["observation"], batch["goal"], start_order, rows, batch["action"])
+            line = probe(module.policy_actor, batch["observation"], batch["goal"], start_order, rows, batch["action"])
             print(f"{run} [{label}]: {line}", flush=True)
         pairs = load_task(cfg.task).make_env(cfg.task).eval_set  # the run's own evaluation (start, goal) pairs
         scenes, goals, opening = map(torch.from_numpy, evaluation_start_states(pairs))
         order = torch.from_numpy(np.random.default_rng(1).permutation(len(pairs)))
         for label, rows in (("evaluation, open goals", opening), ("evaluation, close goals", ~opening)):
-            print(f"{run} [{label}]: {probe(module.actor, scenes, goals, order, rows)}", flush=True)
+            print(f"{run} [{label}]: {probe(module.policy_actor, scenes, goals, order, rows)}", flush=True)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ def probe(module, batch: dict[str, torch.Tensor]) -> str:
         return critic.paired_logits(critic.phi_from_features(obs_features, actions), goal_psi).min(-1).values
 
     q_data, q_other_action, q_other_goal = q(action), q(action.roll(1, 0)), q(action, psi.roll(1, 0))
-    mean = module.actor(obs, goal)
+    mean = module.policy_actor(obs, goal)
     return (f"P[Q(a) > Q(a_other)] {(q_data > q_other_action).float().mean():.3f}, "
             f"P[Q(g) > Q(g_other)] {(q_data > q_other_goal).float().mean():.3f}; mean Q: data {q_data.mean():.2f}, "
             f"actor {q(mean).mean():.2f}, other action {q_other_action.mean():.2f}; "

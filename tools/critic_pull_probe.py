@@ -103,13 +103,14 @@ def main() -> None:
         "data episode starts, goal its last frame": (starts["observation"], starts["goal"], starts["action"]),
         "evaluation, open goals": (scenes[opening], goals[opening], None),
         "evaluation, close goals": (scenes[~opening], goals[~opening], None)}
-    reference = module_from_checkpoint(f"{args.reference}/checkpoints/last.ckpt").actor if args.reference else None
+    reference = (module_from_checkpoint(f"{args.reference}/checkpoints/last.ckpt").policy_actor if args.reference
+                 else None)
 
     target_note = f"{args.reference}'s mean action" if reference is not None else "none"
     print(f"critic of {args.critic} (lambda {bc_coef}, std {std}); target at the evaluation's starts: {target_note}",
           flush=True)
     for run in args.runs:
-        actor = module_from_checkpoint(f"{run}/checkpoints/last.ckpt").actor
+        actor = module_from_checkpoint(f"{run}/checkpoints/last.ckpt").policy_actor
         for label, (obs, goal, action) in points.items():
             with torch.no_grad():
                 mean = actor(obs, goal)

@@ -21,6 +21,7 @@ class GCBC(GoalConditionedModule):
                  state_stats: dict | None = None, kind: str = "stable_crl"):
         super().__init__(config, obs_shape, action_dim, action_low, action_high, action_stats, state_stats, kind)
         self.actor = build_actor(self.algo, tuple(obs_shape), action_dim, state_stats)
+        self.keep_actor_average()
 
     def compute_loss(self, batch: dict[str, torch.Tensor], generator: torch.Generator
                      ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -34,12 +35,14 @@ class GCBC(GoalConditionedModule):
         opt.zero_grad(set_to_none=True)
         self.manual_backward(loss)
         opt.step()
+        self.update_actor_average()
         self.log_dict({f"train/{k}": v for k, v in metrics.items()}, on_step=True, on_epoch=False)
         self.log("loss/actor", loss.detach(), prog_bar=True, on_step=True, on_epoch=False, logger=False)
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         b = self.prepare_batch(batch)
-        bc_loss = -self.actor.log_prob(self.actor(b["observation"], b["goal"]), b["action"]).mean()
+        actor = self.policy_actor  # the policy that is evaluated
+        bc_loss = -actor.log_prob(actor(b["observation"], b["goal"]), b["action"]).mean()
         self.log("val/actor/bc_loss", bc_loss, on_step=False, on_epoch=True, batch_size=b["action"].shape[0],
                  sync_dist=True)
 

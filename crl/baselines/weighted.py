@@ -40,6 +40,7 @@ class ValueWeightedBC(GoalConditionedModule):
                  state_stats: dict | None = None, kind: str = "stable_crl"):
         super().__init__(config, obs_shape, action_dim, action_low, action_high, action_stats, state_stats, kind)
         self.actor = build_actor(self.algo, tuple(obs_shape), action_dim, state_stats)
+        self.keep_actor_average()
         self.values: nn.ModuleDict = nn.ModuleDict()
         self.targets: nn.ModuleDict = nn.ModuleDict()
 
@@ -63,7 +64,8 @@ class ValueWeightedBC(GoalConditionedModule):
         """Held-out value loss (on the same share of reached goals as training) and the actor's unweighted BC loss
         on the relabelled goals."""
         b = self.prepare_batch(batch)
-        bc_loss = -self.actor.log_prob(self.actor(b["observation"], b["goal"]), b["action"]).mean()
+        actor = self.policy_actor  # the policy that is evaluated
+        bc_loss = -actor.log_prob(actor(b["observation"], b["goal"]), b["action"]).mean()
         if self.positive_goals:
             b = replace_goals_by_next(b, self.algo.positive_goal_prob, self._generator(_VAL_STREAM, batch_idx))
         loss, _, metrics = self.value_objective(b)
