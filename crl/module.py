@@ -85,6 +85,7 @@ class GoalConditionedModule(L.LightningModule):
         stats = action_stats or {"mean": [0.0] * action_dim, "std": [1.0] * action_dim}
         self.register_buffer("action_mean", torch.tensor(stats["mean"], dtype=torch.float32))
         self.register_buffer("action_std", torch.tensor(stats["std"], dtype=torch.float32))
+        self.actor_average: AveragedModel | None = None  # `keep_actor_average`, once a subclass has built its actor
 
     @classmethod
     def for_data(cls, cfg, datamodule) -> GoalConditionedModule:
@@ -119,12 +120,17 @@ class GoalConditionedModule(L.LightningModule):
     @property
     def policy_actor(self) -> nn.Module:
         """The actor that acts: the moving average of the actor's weights with `algo.actor_ema`, else the actor."""
-        average = getattr(self, "actor_average", None)
-        return self.actor if average is None else average.module
+        return self.actor if self.actor_average is None else self.actor_average.module
 
     def update_actor_average(self) -> None:
-        if getattr(self, "actor_average", None) is not None:
+        if self.actor_average is not None:
             self.actor_average.update_parameters(self.actor)
+
+    def held_out_bc_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """-log pi(a | s, g) of the policy that acts, on a prepared validation batch: every method's overfitting
+        signal for its actor."""
+        actor = self.policy_actor
+        return -actor.log_prob(actor(batch["observation"], batch["goal"]), batch["action"]).mean()
 
     # ----------------------------------------------------------------------------------------------- randomness
     def _generator(self, stream: int, index: int) -> torch.Generator:
@@ -353,9 +359,7 @@ class StableCRL(GoalConditionedModule):
         b = self.prepare_batch(batch)
         loss, metrics = self.critic_objective(b["observation"], b["action"], b["next_observation"], b["goal"],
                                               self._generator(_VAL_STREAM, batch_idx))
-        actor = self.policy_actor  # the policy that is evaluated
-        bc_loss = -actor.log_prob(actor(b["observation"], b["goal"]), b["action"]).mean()
-        metrics = metrics | {"critic/loss": loss, "actor/bc_loss": bc_loss}
+        metrics = metrics | {"critic/loss": loss, "actor/bc_loss": self.held_out_bc_loss(b)}
         self.log_dict({f"val/{k}": v for k, v in metrics.items()}, on_step=False, on_epoch=True,
                       batch_size=b["action"].shape[0], sync_dist=True)  # averaged over the devices' shares
 

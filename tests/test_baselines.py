@@ -237,20 +237,26 @@ def test_each_loss_reaches_only_its_own_networks(algo):
     assert all(not p.requires_grad for p in m.targets.parameters())
 
 
-def test_a_training_step_steps_the_values_and_moves_the_target_by_polyak_averaging():
+def fit_on_one_batch(module, steps, callbacks=()):
+    """Lightning's loop over `steps` steps, every one on the same uint8 batch, without validation."""
     import lightning as L
-
-    m = tiny("wgcsl", "algo.target_tau=0.5")
-    target_before = [p.clone() for p in m.targets["v"].parameters()]
 
     class OneBatch(torch.utils.data.IterableDataset):
         def __iter__(self):
             while True:
                 yield uint8_batch()
 
-    trainer = L.Trainer(max_steps=1, accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
-    trainer.fit(m, train_dataloaders=torch.utils.data.DataLoader(OneBatch(), batch_size=None))
+    trainer = L.Trainer(max_steps=steps, accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
+                        callbacks=list(callbacks))
+    trainer.fit(module, train_dataloaders=torch.utils.data.DataLoader(OneBatch(), batch_size=None))
+    return trainer
+
+
+def test_a_training_step_steps_the_values_and_moves_the_target_by_polyak_averaging():
+    m = tiny("wgcsl", "algo.target_tau=0.5")
+    target_before = [p.clone() for p in m.targets["v"].parameters()]
+    trainer = fit_on_one_batch(m, steps=1)
     assert trainer.global_step == 1  # one actor + one value update count as one step
     for before, target, online in zip(target_before, m.targets["v"].parameters(), m.values["v"].parameters(),
                                       strict=True):
@@ -270,15 +276,7 @@ def test_the_actors_moving_average_is_updated_after_every_step_and_is_the_policy
         def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
             steps.append([p.detach().clone() for p in module.actor.parameters()])
 
-    class OneBatch(torch.utils.data.IterableDataset):
-        def __iter__(self):
-            while True:
-                yield uint8_batch()
-
-    trainer = L.Trainer(max_steps=3, accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
-                        callbacks=[Record()])
-    trainer.fit(m, train_dataloaders=torch.utils.data.DataLoader(OneBatch(), batch_size=None))
+    fit_on_one_batch(m, steps=3, callbacks=[Record()])
     expected = steps[0]  # the first update copies the weights
     for weights in steps[1:]:
         expected = [0.75 * e + 0.25 * w for e, w in zip(expected, weights, strict=True)]
@@ -290,7 +288,7 @@ def test_the_actors_moving_average_is_updated_after_every_step_and_is_the_policy
     assert m.policy_actor is m.actor_average.module
     assert Policy.from_module(m, sample=False, seed=0).head.actor is m.actor_average.module
     plain = tiny(algo)
-    assert plain.policy_actor is plain.actor and not hasattr(plain, "actor_average")
+    assert plain.policy_actor is plain.actor and plain.actor_average is None
 
 
 # --------------------------------------------------------------------------------------------------------- CLI

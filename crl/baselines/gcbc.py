@@ -41,10 +41,8 @@ class GCBC(GoalConditionedModule):
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         b = self.prepare_batch(batch)
-        actor = self.policy_actor  # the policy that is evaluated
-        bc_loss = -actor.log_prob(actor(b["observation"], b["goal"]), b["action"]).mean()
-        self.log("val/actor/bc_loss", bc_loss, on_step=False, on_epoch=True, batch_size=b["action"].shape[0],
-                 sync_dist=True)
+        self.log("val/actor/bc_loss", self.held_out_bc_loss(b), on_step=False, on_epoch=True,
+                 batch_size=b["action"].shape[0], sync_dist=True)
 
     def configure_optimizers(self):
         from crl.perf import adam_kwargs

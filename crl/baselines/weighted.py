@@ -64,8 +64,7 @@ class ValueWeightedBC(GoalConditionedModule):
         """Held-out value loss (on the same share of reached goals as training) and the actor's unweighted BC loss
         on the relabelled goals."""
         b = self.prepare_batch(batch)
-        actor = self.policy_actor  # the policy that is evaluated
-        bc_loss = -actor.log_prob(actor(b["observation"], b["goal"]), b["action"]).mean()
+        bc_loss = self.held_out_bc_loss(b)  # on the relabelled goals, before positives replace some
         if self.positive_goals:
             b = replace_goals_by_next(b, self.algo.positive_goal_prob, self._generator(_VAL_STREAM, batch_idx))
         loss, _, metrics = self.value_objective(b)
