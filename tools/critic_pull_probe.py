@@ -35,13 +35,18 @@ from tasks.tabletop.scene import STATE_PARTS
 DRAWER = STATE_PARTS["drawer"].start
 
 
+def min_q(critic, obs: torch.Tensor, goal: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """min_k f_k(s, a, g) per row, (B,): the value the actor's Q term climbs."""
+    return critic(obs, action, goal).min(dim=-1).values
+
+
 def q_and_gradient(critic, obs: torch.Tensor, goal: torch.Tensor, action: torch.Tensor
                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """min_k f_k(s, a, g) per row, (B,), and its gradient in the action, (B, A): the direction the actor's Q term
-    moves a reparameterised action (rows are independent, so the gradient of the sum is each row's own)."""
+    """`min_q` per row, (B,), and its gradient in the action, (B, A): the direction the actor's Q term moves a
+    reparameterised action (rows are independent, so the gradient of the sum is each row's own)."""
     action = action.detach().requires_grad_(True)
     with torch.enable_grad():
-        q = critic(obs, action, goal).min(dim=-1).values
+        q = min_q(critic, obs, goal, action)
         (grad,) = torch.autograd.grad(q.sum(), action)
     return q.detach(), grad
 
@@ -57,7 +62,7 @@ def pull_line(critic, obs: torch.Tensor, goal: torch.Tensor, mean: torch.Tensor,
     if target is None:
         return line
     with torch.no_grad():  # the target's score only: its gradient is not asked for
-        q_target = critic(obs, target, goal).min(dim=-1).values
+        q_target = min_q(critic, obs, goal, target)
     cosine = F.cosine_similarity(grad, target - mean, dim=-1)
     line += (f"; Q(mu) - Q(target) {(q - q_target).mean():+.2f}, mu higher {(q > q_target).float().mean():.2f}; "
              f"cos(dQ/da, target - mu) {cosine.mean():+.2f} (median {cosine.median():+.2f}), "
