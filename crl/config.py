@@ -131,6 +131,8 @@ class AlgoConfig:
     augment_prob: float = doc(0.5, "D5: probability (one coin per batch) of random-crop on the BC inputs")
     augment_pad: int = doc(4, "D5: replicate padding of the random crop, in pixels")
     policy_std: float = doc(0.15, "fixed standard deviation of the Gaussian policy")
+    actor_components: int = doc(1, "Gaussians in the policy: 1 = the paper's; K > 1 = a mixture of K of the same "
+                                "std with learned weights (a multimodal head)")
     target_tau: float = doc(0.005, "Polyak rate of the target critic (TD objective)")
     max_importance_weight: float = doc(20.0, "clamp of the TD importance weight w = q/(1-q)")
     actor_ema: float = doc(0.0, "decay of a moving average of the actor's weights that evaluation, the checkpoint's "
@@ -415,6 +417,7 @@ def validate(cfg: DictConfig) -> None:
         (all(n is None or n >= 1 for n in (a.actor_mlp_width, a.actor_mlp_depth)),
          "algo.actor_mlp_width/actor_mlp_depth", "positive integers or null"),
         (a.policy_std > 0, "algo.policy_std", "a positive number"),
+        (a.actor_components >= 1, "algo.actor_components", "a positive number of Gaussians"),
         (0.0 <= a.actor_ema < 1.0, "algo.actor_ema", "a decay in [0, 1) (0 = no moving average)"),
         (0.0 < a.target_tau <= 1.0, "algo.target_tau", "a number in (0, 1]"),
         (

@@ -4,7 +4,9 @@
 
 The artifact takes uint8 (B, H, W, 3) observation and goal images and returns actions (B, A): scaling,
 un-normalisation and clipping are inside it. With `sample=true` it takes a third input, standard-normal noise
-(B, A), and returns clip(un-normalise(mean + std * noise)); by default it returns the mean action.
+(B, N), and returns clip(un-normalise(mean + std * noise)); by default it returns the mean action. N is the
+action's size A, or A + 1 for a mixture policy (`algo.actor_components` > 1; the last column picks the component,
+`GaussianActor.act`); the metadata's `noise_dim` says which.
 `<out>.json` records image size, action space, normalisation, config, training step and version.
 `crl.policy.load_policy(out)` runs it without Lightning.
 """
@@ -35,7 +37,7 @@ class _MeanGraph(nn.Module):
         self.head = head
 
     def forward(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        noise = torch.zeros(obs.shape[0], self.head.action_low.shape[0], device=obs.device)
+        noise = torch.zeros(obs.shape[0], self.head.actor.noise_dim, device=obs.device)
         return self.head(obs, goal, noise)
 
 
@@ -47,7 +49,7 @@ class _SampledGraph(_MeanGraph):
 def _example_inputs(policy: Policy, batch: int, sample: bool) -> tuple[torch.Tensor, ...]:
     rng = np.random.default_rng(0)
     inputs = [torch.from_numpy(np.stack([policy.example_input(rng) for _ in range(batch)])) for _ in range(2)]
-    noise = torch.from_numpy(rng.standard_normal((batch, policy.action_dim)).astype(np.float32))
+    noise = torch.from_numpy(rng.standard_normal((batch, policy.noise_dim)).astype(np.float32))
     return (*inputs, noise) if sample else tuple(inputs)
 
 
@@ -108,15 +110,17 @@ def artifact_metadata(fmt: str, sample: bool, policy: Policy, checkpoint: dict, 
         **({"image_size": list(policy.image_size), "image_dtype": "uint8"} if policy.images else {}),
         "inputs": ([f"obs (B, {', '.join(map(str, policy.obs_shape))}) {'uint8' if policy.images else 'float32'}",
                     f"goal (B, {', '.join(map(str, policy.obs_shape))}) {'uint8' if policy.images else 'float32'}"]
-                   + (["noise (B, A) float32"] if sample else [])),
+                   + ([f"noise (B, {policy.noise_dim}) float32"] if sample else [])),
         "output": "action (B, A) float32",
         "action_dim": policy.action_dim,
+        "noise_dim": policy.noise_dim,
         "action_low": head.action_low.tolist(),
         "action_high": head.action_high.tolist(),
         "action_normalization": ({"mean": head.action_mean.tolist(), "std": head.action_std.tolist()}
                                  if normalised else None),
         "sample": sample,
         "policy_std": head.std,
+        "policy_components": head.actor.components,
         "training_step": int(checkpoint.get("global_step", -1)),
         "source_checkpoint": str(Path(ckpt).resolve()),
         "config": checkpoint["hyper_parameters"]["config"],

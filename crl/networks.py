@@ -284,31 +284,84 @@ class ContrastiveCritic(nn.Module):
 
 
 class GaussianActor(nn.Module):
-    """pi(a | s, g) = N(mu(s, g), std^2 I) with a fixed std; its own CNN over s and g stacked on channels."""
+    """pi(a | s, g) = N(mu(s, g), std^2 I) with a fixed std; its own CNN over s and g stacked on channels.
+
+    With `components` = K > 1 the policy is a mixture sum_k w_k(s, g) N(mu_k(s, g), std^2 I) of K Gaussians of
+    the same fixed std with learned weights: a multimodal head that can keep the data's distinct behaviours apart
+    where one Gaussian's maximum-likelihood fit sits between them. K = 1 is the paper's policy.
+
+    `forward` returns the policy's parameters, `log_prob`, `sample` and `act` read them: for K = 1 they are the
+    mean action (B, A); for K > 1 the K means and then K weight logits, (B, K * A + K).
+    """
 
     def __init__(self, encoder: nn.Module, action_dim: int, width: int, depth: int, layernorm: bool,
-                 final_init: float | None, std: float, hidden_init: str | float | None = None):
+                 final_init: float | None, std: float, hidden_init: str | float | None = None, components: int = 1):
         super().__init__()
+        if components < 1:
+            raise ValueError(f"components: expected a positive number of Gaussians, got {components}")
         self.encoder = encoder
-        self.mean_head = mlp(encoder.out_dim, width, depth, action_dim, layernorm, final_init, hidden_init,
+        self.action_dim, self.components = action_dim, components
+        out_dim = action_dim if components == 1 else components * (action_dim + 1)
+        self.mean_head = mlp(encoder.out_dim, width, depth, out_dim, layernorm, final_init, hidden_init,
                              final_bias=True)
         self.std = std
 
+    @property
+    def noise_dim(self) -> int:
+        """Standard-normal inputs `act` takes per row: A for the action, and one more that picks a mixture's
+        component."""
+        return self.action_dim + (self.components > 1)
+
     def forward(self, obs: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        """The policy mean, (B, A): no output activation, the environment clips to its bounds. Observation and
-        goal are stacked on channels (images) or features (states)."""
+        """The policy's parameters (the mean action for K = 1): no output activation, the environment clips to its
+        bounds. Observation and goal are stacked on channels (images) or features (states)."""
         return self.mean_head(self.encoder(torch.cat([obs, goals], dim=1)))
 
-    def log_prob(self, mean: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """log N(actions; mean, std^2 I), summed over action dimensions, (B,)."""
-        mean = mean.float()  # under bf16 autocast the head's output is bf16; the likelihood is computed in fp32
-        var = self.std**2
-        return (-((actions - mean) ** 2) / (2 * var) - math.log(self.std) - 0.5 * math.log(2 * math.pi)).sum(-1)
+    def components_of(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The mixture's means (B, K, A) and log-weights (B, K), in fp32."""
+        params = params.float()  # under bf16 autocast the head's output is bf16; the likelihood is computed in fp32
+        k, a = self.components, self.action_dim
+        if k == 1:
+            return params[:, None, :], params.new_zeros(params.shape[0], 1)
+        return params[:, : k * a].reshape(-1, k, a), torch.log_softmax(params[:, k * a:], dim=-1)
 
-    def sample(self, mean: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Reparameterised sample mean + std * eps, so gradients flow into the mean."""
-        eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
-        return mean + self.std * eps
+    def log_prob(self, params: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log pi(actions | s, g), summed over action dimensions, (B,): log N(actions; mean, std^2 I) for K = 1,
+        log sum_k w_k N(actions; mu_k, std^2 I) for K > 1."""
+        means, log_weights = self.components_of(params)
+        var = self.std**2
+        per_component = (-((actions[:, None, :] - means) ** 2) / (2 * var) - math.log(self.std)
+                         - 0.5 * math.log(2 * math.pi)).sum(-1)
+        if self.components == 1:
+            return per_component[:, 0]
+        return torch.logsumexp(log_weights + per_component, dim=-1)
+
+    def act(self, params: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """The action for standard-normal `noise` (B, noise_dim), reparameterised so gradients flow into the mean:
+        mean + std * noise[:, :A]. A mixture first picks component k by inverse CDF over its weights sorted in
+        decreasing order, at u = erf(|z| / sqrt 2) for the last column z (uniform on [0, 1) when z ~ N(0, 1)), so
+        zero noise gives the mean of the most probable component: the "mean action" of evaluation and export."""
+        if self.components == 1:
+            return params + self.std * noise
+        means, log_weights = self.components_of(params)
+        order = torch.argsort(log_weights, dim=-1, descending=True)
+        below = torch.cumsum(torch.gather(log_weights.exp(), -1, order), dim=-1)[:, :-1]
+        u = torch.erf(noise[:, -1:].float().abs() / math.sqrt(2.0))
+        rank = (below <= u).sum(-1, keepdim=True)  # the first component whose cumulative weight exceeds u
+        chosen = torch.gather(order, -1, rank)
+        mean = torch.gather(means, 1, chosen[:, :, None].expand(-1, 1, self.action_dim))[:, 0]
+        return mean + self.std * noise[:, : self.action_dim]
+
+    def mode(self, params: torch.Tensor) -> torch.Tensor:
+        """The deterministic action: the mean, or the most probable component's mean."""
+        return self.act(params, params.new_zeros(params.shape[0], self.noise_dim))
+
+    def sample(self, params: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A reparameterised sample: mean + std * eps (into a mixture's sampled component; its weights get no
+        gradient through the sample, only through `log_prob`)."""
+        eps = torch.randn((params.shape[0], self.noise_dim), generator=generator, device=params.device,
+                          dtype=params.dtype)
+        return self.act(params, eps)
 
 
 def build_encoder(algo: Any, obs_shape: tuple[int, ...], stack: int, state_stats: dict | None = None) -> nn.Module:
@@ -331,7 +384,7 @@ def _actor_on(encoder: nn.Module, algo: Any, action_dim: int) -> GaussianActor:
     width = algo.mlp_width if algo.actor_mlp_width is None else algo.actor_mlp_width
     depth = algo.mlp_depth if algo.actor_mlp_depth is None else algo.actor_mlp_depth
     return GaussianActor(encoder, action_dim, width, depth, algo.layernorm, algo.actor_final_init, algo.policy_std,
-                         hidden_init=algo.actor_hidden_init)
+                         hidden_init=algo.actor_hidden_init, components=algo.actor_components)
 
 
 def build_actor(algo: Any, obs_shape: tuple[int, ...], action_dim: int,

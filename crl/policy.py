@@ -34,7 +34,8 @@ class PolicyHead(nn.Module):
     """The whole policy as one graph: uint8 images (or float states) -> actor mean -> (+ std * noise) ->
     un-normalise -> clip.
 
-    `noise` is standard normal (B, A): zeros give the mean action. Eager evaluation and the exported TorchScript
+    `noise` is standard normal (B, N), N = `GaussianActor.noise_dim` (A, or A + 1 for a mixture policy, whose last
+    column picks the component): zeros give the mean action. Eager evaluation and the exported TorchScript
     and ONNX programs all run this module, so they agree by construction.
     """
 
@@ -54,19 +55,21 @@ class PolicyHead(nn.Module):
     def forward(self, obs: torch.Tensor, goal: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         if self.images:
             obs, goal = to_float_image(obs), to_float_image(goal)
-        mean = self.actor(obs.float(), goal.float()).float()
-        action = (mean + self.std * noise) * self.action_std + self.action_mean
+        action = self.actor.act(self.actor(obs.float(), goal.float()).float(), noise)
+        action = action * self.action_std + self.action_mean
         return torch.maximum(torch.minimum(action, self.action_high), self.action_low)
 
 
 class BasePolicy(ABC):
     """Input checks, seeded action noise and single/batch handling shared by every runtime.
 
-    `obs_shape` is (H, W, 3) for image policies (uint8 inputs) and (S,) for state policies (float inputs)."""
+    `obs_shape` is (H, W, 3) for image policies (uint8 inputs) and (S,) for state policies (float inputs);
+    `noise_dim` is the standard-normal noise per action (`GaussianActor.noise_dim`; the action's size by default)."""
 
     def __init__(self, obs_shape: tuple[int, ...], action_dim: int, sample: bool, seed: int,
-                 config: dict | None = None):
+                 config: dict | None = None, noise_dim: int | None = None):
         self.obs_shape, self.action_dim, self.sample, self.seed = tuple(obs_shape), action_dim, sample, seed
+        self.noise_dim = action_dim if noise_dim is None else noise_dim
         self.images = len(self.obs_shape) == 3
         self.config = config or {}
         self.reset()
@@ -118,17 +121,17 @@ class BasePolicy(ABC):
             obs, goal = obs.astype(np.float32), goal.astype(np.float32)
         n = obs.shape[0]
         if not self.sample:
-            noise = np.zeros((n, self.action_dim), np.float32)
+            noise = np.zeros((n, self.noise_dim), np.float32)
         elif rngs is not None:
-            noise = np.stack([rng.standard_normal(self.action_dim) for rng in rngs]).astype(np.float32)
+            noise = np.stack([rng.standard_normal(self.noise_dim) for rng in rngs]).astype(np.float32)
         else:
-            noise = self.rng.standard_normal((n, self.action_dim)).astype(np.float32)
+            noise = self.rng.standard_normal((n, self.noise_dim)).astype(np.float32)
         action = self._run(np.ascontiguousarray(obs), np.ascontiguousarray(goal), noise)
         return action[0] if single else action
 
     @abstractmethod
     def _run(self, obs: np.ndarray, goal: np.ndarray, noise: np.ndarray) -> np.ndarray:
-        """Actions (N, A) for inputs (N, *obs_shape) and standard-normal noise (N, A)."""
+        """Actions (N, A) for inputs (N, *obs_shape) and standard-normal noise (N, noise_dim)."""
 
 
 class Policy(BasePolicy):
@@ -137,7 +140,7 @@ class Policy(BasePolicy):
     def __init__(self, head: PolicyHead, obs_shape: tuple[int, ...], sample: bool = True, seed: int = 0,
                  config: dict | None = None):
         self.head = head
-        super().__init__(obs_shape, len(head.action_low), sample, seed, config)
+        super().__init__(obs_shape, len(head.action_low), sample, seed, config, head.actor.noise_dim)
 
     @property
     def device(self) -> torch.device:
@@ -204,7 +207,8 @@ class TorchScriptPolicy(BasePolicy):
             self.program = torch.jit.load(str(path), map_location=device)
         self.device = device
         self.takes_noise = meta["sample"]
-        super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"])
+        super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"],
+                         meta.get("noise_dim"))
 
     @property
     def can_sample(self) -> bool:
@@ -229,7 +233,8 @@ class OnnxPolicy(BasePolicy):
             raise CheckpointError(f"{path}: ONNX policies need onnxruntime (pip install 'stable-crl[onnx]')") from exc
         self.session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
         self.input_names = [i.name for i in self.session.get_inputs()]
-        super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"])
+        super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"],
+                         meta.get("noise_dim"))
 
     @property
     def can_sample(self) -> bool:

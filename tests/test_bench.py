@@ -65,6 +65,23 @@ def test_stable_crl_suites_refuse_a_baseline_in_one_line(suite, capsys):
                    "training loop with python -m crl.bench algo=gcbc (no suite=)")
 
 
+def test_a_mixture_policys_configuration_times_its_loop_without_the_papers_bare_reference(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["experiment=smoke", "algo.actor_components=3", "bench.steps=2", "bench.warmup=1",
+                 f"bench.out={out}"]) == 0
+    assert "no bare eager reference (it is the paper's stable CRL step)" in capsys.readouterr().out
+    result = json.loads(out.read_text())["result"]
+    assert result["full_ms"] > 0 and result["reference_ms"] is None
+
+
+@pytest.mark.parametrize("suite", ["speed", "pieces", "precision"])
+def test_stable_crl_suites_refuse_a_mixture_policy_in_one_line(suite, capsys):
+    assert main([f"suite={suite}", "experiment=smoke", "algo.actor_components=3"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: algo.actor_components: suite={suite} measures the paper's one-Gaussian policy, got 3; time a "
+        "mixture policy's training loop with python -m crl.bench algo.actor_components=3 (no suite=)")
+
+
 def test_out_of_range_counts_and_a_missing_latency_file_are_one_line_errors(tmp_path, capsys):
     assert main(["bench.steps=0"]) == 2
     assert capsys.readouterr().err.strip() == "error: bench.steps: expected int >= 1, got 0"

@@ -40,6 +40,7 @@ def test_values_are_parsed_as_yaml():
     (["algo.discount=1.5"], "algo.discount: expected a number in (0, 1)"),
     (["data.batch_size=1"], "data.batch_size: expected at least 2"),
     (["algo.actor_ema=1.0"], "algo.actor_ema: expected a decay in [0, 1) (0 = no moving average)"),
+    (["algo.actor_components=0"], "algo.actor_components: expected a positive number of Gaussians"),
     (["no_equals_sign"], "not of the form key=value"),
 ])
 def test_config_errors_name_the_key(args, message):

@@ -182,3 +182,39 @@ def test_a_run_trained_on_a_gpu_gives_the_same_actions_on_the_cpu_and_exported(r
     np.testing.assert_allclose(on_gpu.select_action(obs, goal), expected, atol=1e-4)  # TF32 convolutions there
     exported = load_policy(export_policy(ckpt, "torchscript", tmp_path / "policy.pt"))
     np.testing.assert_allclose(exported.select_action(obs, goal), expected, atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def mixture_checkpoint(tmp_path_factory, reach_dataset):
+    """GCBC with a three-Gaussian policy head; a wide final init, so that the components' means and weights differ."""
+    run = tmp_path_factory.mktemp("export-mixture") / "run"
+    assert train_main(["experiment=smoke", "algo=gcbc", "algo.actor_components=3", f"data.path={reach_dataset}",
+                       f"run_dir={run}", "logger=none", "trainer.max_steps=5", "data.normalize_actions=true",
+                       "algo.actor_final_init=0.5", "eval.random_baseline=false"]) == 0
+    return run / "checkpoints/last.ckpt"
+
+
+@pytest.mark.parametrize("fmt, suffix", [("torchscript", ".pt"), ("onnx", ".onnx")])
+def test_an_exported_mixture_policy_takes_one_more_noise_column_and_picks_the_modules_component(
+        mixture_checkpoint, reach_dataset, tmp_path, fmt, suffix):
+    from crl.baselines.gcbc import GCBC
+
+    module = GCBC.load_from_checkpoint(mixture_checkpoint, map_location="cpu", weights_only=True).eval()
+    obs, goal = inputs("real", 6, reach_dataset)
+    noise = np.random.default_rng(1).standard_normal((6, 3)).astype(np.float32)
+    noise[:, 2] = [0.0, 0.2, 0.6, 1.0, 1.6, 2.5]  # a spread of component draws
+    with torch.no_grad():
+        to_img = lambda x: torch.from_numpy(x).permute(0, 3, 1, 2).float() / 255  # noqa: E731
+        params = module.actor(to_img(obs), to_img(goal))
+        low, high = torch.tensor(module.hparams.action_low), torch.tensor(module.hparams.action_high)
+        expected = lambda z: torch.clamp(module.actor.act(params, torch.from_numpy(z)) * module.action_std  # noqa: E731
+                                         + module.action_mean, low, high).numpy()
+        assert len({tuple(a) for a in module.actor.act(params, torch.from_numpy(noise * [0, 0, 1])).tolist()}) > 1
+    sampled = load_policy(export_policy(mixture_checkpoint, fmt, tmp_path / f"s{suffix}", sample=True))
+    assert sampled.noise_dim == 3 and json.loads((tmp_path / f"s{suffix}.json").read_text())["policy_components"] == 3
+    np.testing.assert_allclose(sampled._run(obs, goal, noise), expected(noise), atol=1e-5, rtol=0)
+    mean_only = load_policy(export_policy(mixture_checkpoint, fmt, tmp_path / f"m{suffix}"))
+    np.testing.assert_allclose(mean_only.select_action(obs, goal), expected(np.zeros_like(noise)), atol=1e-5, rtol=0)
+    eager = load_policy(mixture_checkpoint, sample=True)
+    np.testing.assert_allclose(eager._run(obs, goal, noise), expected(noise), atol=1e-5, rtol=0)
+    assert eager.select_action(obs, goal).shape == (6, 2)

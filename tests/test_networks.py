@@ -134,6 +134,52 @@ def test_gaussian_log_prob_and_fixed_std():
     assert samples.std().item() == pytest.approx(0.5, rel=0.03)
 
 
+def mixture_actor(components=3, std=0.5):
+    return GaussianActor(StateEncoder(3, [8], False, stack=2), 2, 8, 1, False, 1e-3, std=std, components=components)
+
+
+# means (0, 0), (1, 1), (-1, -1) with weights 0.2, 0.5, 0.3: the head's output is the means, then the weight logits
+MIXTURE = torch.tensor([[0.0, 0.0, 1.0, 1.0, -1.0, -1.0, math.log(0.2), math.log(0.5), math.log(0.3)]])
+
+
+def test_a_mixture_policy_log_prob_is_the_log_of_the_weighted_gaussian_densities():
+    actor = mixture_actor()
+    assert actor(torch.zeros(4, 3), torch.zeros(4, 3)).shape == (4, 3 * 2 + 3) and actor.noise_dim == 3
+    a = torch.tensor([[0.5, 0.2]])
+    density = lambda m: math.exp(-((0.5 - m) ** 2 + (0.2 - m) ** 2) / (2 * 0.25)) / (2 * math.pi * 0.25)  # noqa: E731
+    expected = math.log(0.2 * density(0.0) + 0.5 * density(1.0) + 0.3 * density(-1.0))
+    assert actor.log_prob(MIXTURE, a).item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_a_mixture_picks_its_component_from_the_last_noise_column_and_zero_noise_is_the_likeliest_mean():
+    actor = mixture_actor()
+    assert actor.mode(MIXTURE).tolist() == [[1.0, 1.0]]
+    # u = erf(|z| / sqrt 2) walks the components in decreasing weight: [0, 0.5) -> w 0.5, [0.5, 0.8) -> w 0.3, rest
+    for z, mean in ((0.3, 1.0), (-0.3, 1.0), (0.7, -1.0), (1.5, 0.0)):
+        noise = torch.tensor([[0.1, -0.2, z]])
+        assert actor.act(MIXTURE, noise)[0].tolist() == pytest.approx([mean + 0.05, mean - 0.1])
+    g = torch.Generator().manual_seed(0)
+    samples = mixture_actor(std=0.05).sample(MIXTURE.expand(30000, -1), g)
+    nearest = torch.cdist(samples, torch.tensor([[0.0, 0.0], [1.0, 1.0], [-1.0, -1.0]])).argmin(-1)
+    shares = torch.bincount(nearest, minlength=3) / len(nearest)
+    assert shares.tolist() == pytest.approx([0.2, 0.5, 0.3], abs=0.01)  # 14 std apart: each sample is nearest its own
+
+
+def test_a_mixture_sample_moves_only_the_chosen_components_mean():
+    actor = mixture_actor()
+    params = MIXTURE.clone().requires_grad_(True)
+    actor.act(params, torch.tensor([[0.0, 0.0, 0.7]])).sum().backward()  # the weight-0.3 component, (-1, -1)
+    assert params.grad.tolist() == [[0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]]
+
+
+def test_one_component_is_the_papers_gaussian_and_a_mixture_needs_at_least_one():
+    actor = mixture_actor(components=1)
+    assert actor(torch.zeros(2, 3), torch.zeros(2, 3)).shape == (2, 2) and actor.noise_dim == 2
+    assert actor.mode(torch.tensor([[0.3, -0.4]]))[0].tolist() == pytest.approx([0.3, -0.4])
+    with pytest.raises(ValueError, match="components"):
+        mixture_actor(components=0)
+
+
 def test_resnet_encoder_is_selectable_for_128px_bridge_images():
     from crl.config import load_config
     from crl.networks import ResNetEncoder, build_networks
@@ -229,11 +275,9 @@ def test_state_encoder_layers_use_the_critics_xavier_relu_init_with_zero_bias():
 
 
 def test_a_sampled_action_keeps_the_means_dtype_and_device():
-    actor = GaussianActor.__new__(GaussianActor)  # sample() needs only the fixed std
-    nn.Module.__init__(actor)
-    actor.std = 0.5
-    mean = torch.zeros(4, 3, dtype=torch.bfloat16)
-    sample = GaussianActor.sample(actor, mean, torch.Generator().manual_seed(0))
+    actor = mixture_actor(components=1)
+    mean = torch.zeros(4, 2, dtype=torch.bfloat16)
+    sample = actor.sample(mean, torch.Generator().manual_seed(0))
     assert sample.dtype == torch.bfloat16 and sample.device == mean.device
 
 

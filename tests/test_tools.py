@@ -141,6 +141,19 @@ def test_fit_gap_averages_the_last_training_logs_against_the_last_validation(tmp
                                               "binary acc. train 0.700, held-out 0.750; success 0.42")
 
 
+def test_the_mixture_summary_reads_weights_distances_and_a_reference_in_units_of_the_std():
+    from crl.networks import GaussianActor, StateEncoder
+
+    actor = GaussianActor(StateEncoder(3, [8], False, stack=2), 2, 8, 1, False, 1e-3, std=0.5, components=3)
+    # means (0, 0), (3, 4), (0, 4) with weights 0.2, 0.5, 0.3: average (1.5, 3.2), likeliest (3, 4), second (0, 4)
+    params = torch.tensor([[0.0, 0.0, 3.0, 4.0, 0.0, 4.0, np.log(0.2), np.log(0.5), np.log(0.3)]])
+    summary = tool("mixture_probe").mixture_summary(actor, params, reference=torch.tensor([[1.5, 3.2]]))
+    assert summary == pytest.approx({
+        "components in use": 1 / (0.2**2 + 0.5**2 + 0.3**2), "top weight": 0.5, "second weight": 0.3,
+        "top-two distance": 3.0 / 0.5, "average off likeliest": np.hypot(1.5, 0.8) / 0.5,
+        "reference off likeliest": np.hypot(1.5, 0.8) / 0.5, "reference off average": 0.0}, abs=1e-6)
+
+
 # --- each script end to end on one tiny run ---
 
 @pytest.fixture(scope="module")
@@ -220,3 +233,30 @@ def test_critic_pull_probe_judges_each_actor_under_one_critic(tiny_run, capsys, 
     assert "Q pull / BC pull" in lines[1] and "Q pull" not in lines[3] + lines[4]
     evaluated = [line for line, (_, n) in zip(lines[3:], found[2:], strict=True) if n != "0"]
     assert evaluated and all("|target - mu| 0.00" in line for line in evaluated)  # the actor is its own reference
+
+
+def test_mixture_probe_reads_a_mixture_run_against_a_one_gaussian_reference(tiny_run, capsys, monkeypatch):
+    from crl.train import main
+
+    run, data, _ = tiny_run
+    mixture = run.parent / "mixture"
+    threads = torch.get_num_threads()
+    assert main(["experiment=smoke", "task=drawer", "task.obs=state", "algo=gcbc", "algo.actor_components=3",
+                 "algo.state_encoder=[16]", "task.collect.transitions=400", "task.horizon=8", "task.num_eval_goals=2",
+                 "eval.batch_envs=2", "eval.videos=0", "eval.random_baseline=false", "trainer.max_steps=10",
+                 "trainer.val_every=5", "logger=none", f"run_dir={mixture}", f"data.path={data}"]) == 0
+    torch.set_num_threads(threads)
+    capsys.readouterr()  # the training's own lines
+    out = run_tool("mixture_probe", [mixture, "--reference", run, "--data", data, "--moved", 0], capsys, monkeypatch)
+    lines = out.splitlines()
+    assert lines[0] == f"{mixture}: 3 components, std 0.15"
+    found = [re.match(r"  \[(.*?)\]: n (\d+)", line).groups() for line in lines[1:]]
+    assert [label for label, _ in found] == ["data episode starts moving the drawer >= 0.0 m, goal its last frame",
+                                             "evaluation, open goals", "evaluation, close goals"]
+    assert int(found[0][1]) == open_dataset(data).num_episodes and int(found[1][1]) + int(found[2][1]) == 2
+    assert all("components in use" in line and "reference off average" in line
+               for line, (_, n) in zip(lines[1:], found, strict=True) if n != "0")
+    with pytest.raises(SystemExit, match="needs a state-based run with a mixture policy"):
+        run_tool("mixture_probe", [run, "--data", data], capsys, monkeypatch)
+    with pytest.raises(SystemExit, match="--reference needs a one-Gaussian policy"):
+        run_tool("mixture_probe", [mixture, "--reference", mixture, "--data", data], capsys, monkeypatch)

@@ -46,8 +46,8 @@ def probe(actor, obs: torch.Tensor, goal: torch.Tensor, order: torch.Tensor, row
           action: torch.Tensor | None = None) -> str:
     """One line: for each part, in the observation (s.) and the goal (g.), the mean |mu(permuted) - mu| over `rows`;
     the mean action's length first, and with the data's actions their spread and the actor's distance from them."""
-    mean = actor(obs, goal)
-    shift = lambda o, g: (actor(o, g) - mean)[rows].norm(dim=-1).mean().item()  # noqa: E731
+    mean = actor.mode(actor(obs, goal))
+    shift = lambda o, g: (actor.mode(actor(o, g)) - mean)[rows].norm(dim=-1).mean().item()  # noqa: E731
     moves = [f"s.{name} {shift(permuted(obs, part, order), goal):.3f}" for name, part in STATE_PARTS.items()]
     moves += [f"g.{name} {shift(obs, permuted(goal, part, order)):.3f}" for name, part in STATE_PARTS.items()]
     head = f"n {int(rows.sum())}; |mu| {mean[rows].norm(dim=-1).mean().item():.3f}; "

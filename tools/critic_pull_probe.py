@@ -118,8 +118,9 @@ def main() -> None:
         actor = module_from_checkpoint(f"{run}/checkpoints/last.ckpt").policy_actor
         for label, (obs, goal, action) in points.items():
             with torch.no_grad():
-                mean = actor(obs, goal)
-                target = action if action is not None else reference(obs, goal) if reference is not None else None
+                mean = actor.mode(actor(obs, goal))
+                target = (action if action is not None else reference.mode(reference(obs, goal))
+                          if reference is not None else None)
             ratio = (bc_coef, std) if action is not None else (None, None)
             print(f"{run} [{label}]: {pull_line(critic, obs, goal, mean, target, *ratio)}", flush=True)
 

@@ -90,15 +90,16 @@ def machine_speed(size: int = 1024, seconds: float = 0.25) -> dict[str, float]:
 
 
 def run_step(cfg, steps: int, warmup: int, action_dim: int) -> dict:
-    """The full loop and the bare reference for one configuration. The bare reference is stable CRL's step, so a
-    baseline (`algo.method` other than stable_crl) has none: `reference_ms` is None."""
+    """The full loop and the bare reference for one configuration. The bare reference is the paper's stable CRL
+    step (one Gaussian), so a baseline (`algo.method` other than stable_crl) or a mixture policy
+    (`algo.actor_components` > 1) has none: `reference_ms` is None."""
     from crl.bench.step import temporary_synthetic_dataset, time_batch_assembly, time_full_loop, time_reference_step
 
     with temporary_synthetic_dataset(cfg.task.image_size, action_dim) as path:
         full = time_full_loop(cfg, path, steps, warmup)
         data = time_batch_assembly(cfg, path, steps)
     reference_ms = None
-    if _method(cfg) == "stable_crl":
+    if _method(cfg) == "stable_crl" and cfg.algo.actor_components == 1:
         obs_shape = (cfg.task.image_size,) * 2 + (3,) if cfg.task.obs.value == "image" else (12,)
         reference_ms = time_reference_step(cfg, obs_shape, action_dim, steps, warmup, full["device"])["ms"]
     return {"full_ms": full["ms"], "reference_ms": reference_ms, "outside_share": full["outside_share"],
@@ -119,6 +120,10 @@ def require_stable_crl(cfg, suite: str) -> None:
     if _method(cfg) != "stable_crl":
         raise ConfigError(f"algo.method: suite={suite} measures stable CRL's step, got {_method(cfg)!r}; time a "
                           f"baseline's training loop with python -m crl.bench algo={_method(cfg)} (no suite=)")
+    if cfg.algo.actor_components != 1:
+        raise ConfigError(f"algo.actor_components: suite={suite} measures the paper's one-Gaussian policy, got "
+                          f"{cfg.algo.actor_components}; time a mixture policy's training loop with python -m "
+                          f"crl.bench algo.actor_components={cfg.algo.actor_components} (no suite=)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -192,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 result = run_step(cfg, steps, warmup, action_dim)
                 a, d = cfg.algo, cfg.data
-                reference = ("no bare eager reference (it is stable CRL's step)" if result["reference_ms"] is None
+                reference = ("no bare eager reference (it is the paper's stable CRL step)" if result["reference_ms"] is None
                              else f"bare eager reference {result['reference_ms']:.1f} ms/step")
                 print(f"device={result['device']} method={_method(cfg)} precision={cfg.trainer.precision} "
                       f"batch={d.batch_size} obs={cfg.task.obs.value} image={cfg.task.image_size} "
