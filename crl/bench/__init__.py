@@ -197,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 result = run_step(cfg, steps, warmup, action_dim)
                 a, d = cfg.algo, cfg.data
-                reference = ("no bare eager reference (it is the paper's stable CRL step)" if result["reference_ms"] is None
+                reference = ("no bare eager reference (it is the paper's stable CRL step)"
+                             if result["reference_ms"] is None
                              else f"bare eager reference {result['reference_ms']:.1f} ms/step")
                 print(f"device={result['device']} method={_method(cfg)} precision={cfg.trainer.precision} "
                       f"batch={d.batch_size} obs={cfg.task.obs.value} image={cfg.task.image_size} "
