@@ -28,8 +28,7 @@ from crl.config import from_container
 from crl.data.datamodule import gather_batch
 from crl.data.format import open_dataset
 from crl.data.sampling import TransitionSampler
-from crl.tasks import load_task
-from tasks.tabletop.analysis import drawer_episode_starts, evaluation_start_states
+from tasks.tabletop.analysis import drawer_episode_starts, evaluation_starts_by_direction
 from tasks.tabletop.scene import STATE_PARTS
 
 DRAWER = STATE_PARTS["drawer"].start
@@ -100,14 +99,13 @@ def main() -> None:
                                              judge.batch_fields))
     rows = (batch["goal"][:, DRAWER] - batch["observation"][:, DRAWER]).abs() >= args.moved
     starts = judge.prepare_batch(gather_batch(data, drawer_episode_starts(data, args.moved)[1], "state"))
-    scenes, goals, opening = map(torch.from_numpy,
-                                 evaluation_start_states(load_task(cfg.task).make_env(cfg.task).eval_set))
+    evaluation = {label: (*map(torch.from_numpy, pair), None)
+                  for label, pair in evaluation_starts_by_direction(cfg.task).items()}
     points = {  # label: observations, goals, the data's actions (None: the reference's mean action, if any)
         f"data, drawer to move >= {args.moved} m": (batch["observation"][rows], batch["goal"][rows],
                                                    batch["action"][rows]),
         "data episode starts, goal its last frame": (starts["observation"], starts["goal"], starts["action"]),
-        "evaluation, open goals": (scenes[opening], goals[opening], None),
-        "evaluation, close goals": (scenes[~opening], goals[~opening], None)}
+        **evaluation}
     reference = (module_from_checkpoint(f"{args.reference}/checkpoints/last.ckpt").policy_actor if args.reference
                  else None)
 

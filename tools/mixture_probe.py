@@ -23,8 +23,7 @@ from crl.algorithms import module_from_checkpoint
 from crl.config import from_container
 from crl.data.datamodule import gather_batch
 from crl.data.format import open_dataset
-from crl.tasks import load_task
-from tasks.tabletop.analysis import drawer_episode_starts, evaluation_start_states
+from tasks.tabletop.analysis import drawer_episode_starts, evaluation_starts_by_direction
 
 
 def mixture_summary(actor, params: torch.Tensor, reference: torch.Tensor | None = None) -> dict[str, float]:
@@ -33,8 +32,8 @@ def mixture_summary(actor, params: torch.Tensor, reference: torch.Tensor | None 
     means, log_weights = actor.components_of(params)
     weights = log_weights.exp()
     top = weights.topk(2, dim=-1)
-    pick = lambda i: torch.gather(means, 1, top.indices[:, i, None, None].expand(-1, 1, means.shape[-1]))[:, 0]  # noqa: E731
-    likeliest, second = pick(0), pick(1)
+    ranked = torch.gather(means, 1, top.indices[..., None].expand(-1, -1, means.shape[-1]))  # (N, 2, A)
+    likeliest, second = ranked[:, 0], ranked[:, 1]
     average = (weights[..., None] * means).sum(1)
     std = actor.std
     summary = {"components in use": (1 / (weights**2).sum(-1)).mean().item(),
@@ -75,12 +74,10 @@ def main() -> None:
                              f"algo.actor_components {actor.components})")
         if points is None:  # the first run's task sets the evaluation's starts for all
             starts = module.prepare_batch(gather_batch(data, drawer_episode_starts(data, args.moved)[1], "state"))
-            scenes, goals, opening = map(torch.from_numpy,
-                                         evaluation_start_states(load_task(cfg.task).make_env(cfg.task).eval_set))
             points = {f"data episode starts moving the drawer >= {args.moved} m, goal its last frame":
                       (starts["observation"], starts["goal"]),
-                      "evaluation, open goals": (scenes[opening], goals[opening]),
-                      "evaluation, close goals": (scenes[~opening], goals[~opening])}
+                      **{label: tuple(map(torch.from_numpy, pair))
+                         for label, pair in evaluation_starts_by_direction(cfg.task).items()}}
         print(f"{run}: {actor.components} components, std {actor.std}", flush=True)
         for label, (obs, goal) in points.items():
             if len(obs) == 0:

@@ -67,3 +67,13 @@ def evaluation_start_states(pairs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     scenes, goals = (np.stack([p[i].vector() for p in pairs]).astype(np.float32) for i in (0, 1))
     drawer = STATE_PARTS["drawer"].start
     return scenes, goals, goals[:, drawer] > scenes[:, drawer]
+
+
+def evaluation_starts_by_direction(task_cfg) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """A `drawer` run's own evaluation as the probes read it: {"evaluation, open goals": (starts, goals),
+    "evaluation, close goals": (starts, goals)}, state observations of the task's fixed (start, goal) pairs."""
+    from crl.tasks import load_task
+
+    scenes, goals, opening = evaluation_start_states(load_task(task_cfg).make_env(task_cfg).eval_set)
+    return {"evaluation, open goals": (scenes[opening], goals[opening]),
+            "evaluation, close goals": (scenes[~opening], goals[~opening])}
