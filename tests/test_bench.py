@@ -21,7 +21,8 @@ def test_speed_grids():
 
 @pytest.mark.parametrize("args, message", [
     (["suite=fastest"], "suite: expected one of step, speed, pieces, precision, profile, comparison, ablation, "
-                        "batch_size, repr_dim, init_range, dataset_size, got 'fastest'"),
+                        "batch_size, repr_dim, init_range, dataset_size, policy_components, got "
+                        "'fastest'"),
     (["bench.steps=many"], "bench.steps: expected an integer"),
     (["bench.steps="], "bench.steps: expected bench.steps=<value>"),
 ])

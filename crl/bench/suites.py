@@ -72,6 +72,7 @@ def _sweep(key: str, values) -> tuple[Cell, ...]:
 
 
 BATCH, REPR_DIM, INIT, FRACTION = "data.batch_size", "algo.repr_dim", "algo.critic_final_init", "data.fraction"
+COMPONENTS = "algo.actor_components"
 
 
 SUITES = {
@@ -133,6 +134,11 @@ SUITES = {
         claims=(Claim("drawer", "ten times the data lifts success 31% to 84% (100K to 1M transitions, "
                       "the dataset-size experiment)", "ahead", _swept(FRACTION, 0.1), cell=_swept(FRACTION, 1.0)),),
         accuracy_axis=True),
+    # Not one of the paper's sweeps (its policy is one Gaussian): the policy head as a mixture of K Gaussians, which
+    # this project found to matter once a dataset holds several behaviours from one start (docs/dataset-size.md).
+    "policy_components": Suite(
+        "policy_components", ("drawer",), _sweep(COMPONENTS, (1, 2, 5, 10)), "sweep",
+        "Gaussians in the policy's mixture (K)", "the policy as a mixture of K Gaussians (not in the paper)"),
 }
 
 
