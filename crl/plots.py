@@ -75,12 +75,23 @@ def learning_curve_figure(series: dict[str, list[tuple[int, float]]], title: str
 
 
 # ----------------------------------------------------------------------------------------- experiment suites
-def suite_figures(suite, table: list[dict], rows: list[dict], folder: Path) -> list[Path]:
+def suite_figures(suite, table: list[dict], rows: list[dict], folder: Path, setting: dict | None = None) -> list[Path]:
     """The figures of a `crl.bench` suite: success bars with seed error bars (the paper's Figs. 2 and 3) or
-    success against the swept value (its appendix sweeps), and learning curves of success and binary accuracy."""
-    written = [_bars(suite, table, folder) if suite.figure == "bars" else _sweep(suite, table, folder)]
-    written.append(_suite_curves(suite, rows, folder))
+    success against the swept value (its appendix sweeps), and learning curves of success and binary accuracy;
+    titled with the suite's `setting` (its `suite.json`: preset and overrides) where given."""
+    title = suite_title(suite, setting)
+    written = [_bars(suite, table, folder, title) if suite.figure == "bars" else _sweep(suite, table, folder, title)]
+    written.append(_suite_curves(suite, rows, folder, title))
     return written
+
+
+def suite_title(suite, setting: dict | None = None) -> str:
+    """The suite's name and description, and the preset and overrides it ran with: a figure of `algo=gcbc` or of
+    `task.collect.transitions=250000` says so itself, apart from its results.md."""
+    title = f"{suite.name}\n{suite.description}"
+    if setting and setting.get("preset"):
+        title += f"\npreset={setting['preset']}" + "".join(f" {o}" for o in setting.get("overrides", ()))
+    return title
 
 
 def seed_error_bars(rows: list[dict]) -> list[float]:
@@ -89,7 +100,7 @@ def seed_error_bars(rows: list[dict]) -> list[float]:
     return [t["std"] if t["n"] > 1 else math.nan for t in rows]
 
 
-def _bars(suite, table: list[dict], folder: Path) -> Path:
+def _bars(suite, table: list[dict], folder: Path, title: str) -> Path:
     tasks = list(dict.fromkeys(t["task"] for t in table))
     cells = [c.name for c in suite.cells if any(t["cell"] == c.name for t in table)]
     fig, ax = plt.subplots(figsize=(max(5.0, 1.2 + 0.45 * len(tasks) * len(cells)), 3.6))
@@ -114,7 +125,7 @@ def _bars(suite, table: list[dict], folder: Path) -> Path:
     ax.set_xticks(range(len(tasks)), tasks, fontsize=8, rotation=15)
     ax.set_ylim(0, 1.02)
     ax.set_ylabel("success rate (mean ± std over seeds)")
-    ax.set_title(f"{suite.name}\n{suite.description}", fontsize=8)
+    ax.set_title(title, fontsize=8)
     ax.legend(fontsize=6, ncol=min(4, len(cells) + 1))
     fig.tight_layout()
     out = folder / f"{suite.name}.png"
@@ -123,15 +134,15 @@ def _bars(suite, table: list[dict], folder: Path) -> Path:
     return out
 
 
-def _sweep(suite, table: list[dict], folder: Path) -> Path:
-    fig = sweep_figure(suite, table)
+def _sweep(suite, table: list[dict], folder: Path, title: str) -> Path:
+    fig = sweep_figure(suite, table, title)
     out = folder / f"{suite.name}.png"
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
 
 
-def sweep_figure(suite, table: list[dict]):
+def sweep_figure(suite, table: list[dict], title: str | None = None):
     """Success against the swept value with seed error bars and random's level; with `suite.accuracy_axis`
     (`dataset_size`) the held-out binary accuracy on a second axis, as the paper's appendix plots it."""
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
@@ -156,7 +167,7 @@ def sweep_figure(suite, table: list[dict]):
     ax.set_ylim(0, 1.02)
     ax.set_xlabel(suite.x_label)
     ax.set_ylabel("success rate (mean ± std over seeds)")
-    ax.set_title(f"{suite.name}\n{suite.description}", fontsize=8)
+    ax.set_title(suite_title(suite) if title is None else title, fontsize=8)
     ax.legend(fontsize=6, loc="upper left")
     fig.tight_layout()
     return fig
@@ -168,7 +179,7 @@ def _mean_curve(curves: list[list[tuple[float, float]]]) -> list[tuple[float, fl
     return [(s, sum(dict(c)[s] for c in curves) / len(curves)) for s in sorted(common)]
 
 
-def _suite_curves(suite, rows: list[dict], folder: Path) -> Path:
+def _suite_curves(suite, rows: list[dict], folder: Path, title: str) -> Path:
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     fig, axes = plt.subplots(len(tasks), 2, figsize=(10, 3.0 * len(tasks)), squeeze=False)
     for (ax_success, ax_accuracy), task in zip(axes, tasks, strict=True):
@@ -185,6 +196,7 @@ def _suite_curves(suite, rows: list[dict], folder: Path) -> Path:
             ax.set_xlabel("gradient step")
             if ax.lines:
                 ax.legend(fontsize=6)
+    fig.suptitle(title.replace("\n", ": ", 1).replace("\n", "; "), fontsize=8)
     fig.tight_layout()
     out = folder / f"{suite.name}-curves.png"
     fig.savefig(out, dpi=110)

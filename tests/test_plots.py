@@ -100,3 +100,19 @@ def test_a_sweep_shows_random_as_a_line_and_dataset_sizes_accuracy_on_successs_0
     assert accuracy.get_ylim() == success.get_ylim() == (0, 1.02)  # auto-scaled, 0.767-0.780 would look like a fall
     assert list(accuracy.lines[0].get_ydata()) == [0.780, 0.772, 0.767]
     plt.close(fig)
+
+
+def test_a_suites_figure_names_the_preset_and_overrides_it_ran_with():
+    from crl.bench.suites import SUITES
+    from crl.plots import suite_title, sweep_figure
+
+    suite = SUITES["policy_components"]
+    setting = {"suite": "policy_components", "preset": "state",
+               "overrides": ["algo=gcbc", "task.collect.transitions=250000"]}
+    assert suite_title(suite, setting) == ("policy_components\nthe policy as a mixture of K Gaussians (not in the "
+                                           "paper)\npreset=state algo=gcbc task.collect.transitions=250000")
+    assert suite_title(suite) == "policy_components\nthe policy as a mixture of K Gaussians (not in the paper)"
+    table = [{"task": "drawer", "x": 1.0, "mean": 0.4, "std": 0.1, "n": 3, "random": 0.34, "binary_accuracy": None}]
+    fig = sweep_figure(suite, table, suite_title(suite, setting))
+    assert fig.axes[0].get_title().endswith("preset=state algo=gcbc task.collect.transitions=250000")
+    plt.close(fig)

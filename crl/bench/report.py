@@ -243,7 +243,7 @@ def aggregate(suite: Suite, runs: list[Run], folder: Path, merge: Path | None = 
     if rows:
         from crl.plots import suite_figures
 
-        suite_figures(suite, table, rows, folder)
+        suite_figures(suite, table, rows, folder, setting)
     return {"rows": rows, "table": table, "merged": len(earlier)}
 
 
