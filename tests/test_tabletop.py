@@ -12,7 +12,12 @@ from crl.data.format import DatasetWriter, open_dataset
 from tasks.collect import main as collect_main
 from tasks.oracle import run_oracle
 from tasks.tabletop import TASK_NAMES, specs
-from tasks.tabletop.analysis import dataset_report, drawer_episode_starts, evaluation_start_states
+from tasks.tabletop.analysis import (
+    dataset_report,
+    drawer_episode_starts,
+    evaluation_start_states,
+    evaluation_starts_by_direction,
+)
 from tasks.tabletop.env import DEFAULTS, TabletopEnv
 from tasks.tabletop.primitives import CloseDrawer, OpenDrawer, Pick, PlanPolicy, PushBlock, Reach, random_arm
 from tasks.tabletop.scene import STATE_DIM, STATE_PARTS, SceneState
@@ -381,3 +386,16 @@ def test_evaluation_start_states_stack_the_pairs_and_mark_the_goals_that_open_th
     assert scenes.shape == goals.shape == (2, STATE_DIM) and scenes.dtype == goals.dtype == np.float32
     np.testing.assert_array_equal(goals[1], pairs[1][1].vector())
     assert opening.tolist() == [True, False]
+
+
+def test_the_evaluation_split_by_direction_is_the_tasks_own_goals_open_then_close():
+    from crl.config import load_config
+
+    task = load_config(["task=drawer", "task.obs=state"]).task
+    split = evaluation_starts_by_direction(task)
+    assert list(split) == ["evaluation, open goals", "evaluation, close goals"]
+    (open_starts, open_goals), (close_starts, close_goals) = split.values()
+    assert (len(open_goals), len(close_goals)) == (30, 20)  # the 50 fixed goals: 30 open, 20 close
+    drawer = STATE_PARTS["drawer"].start
+    assert (open_goals[:, drawer] > open_starts[:, drawer]).all()
+    assert (close_goals[:, drawer] <= close_starts[:, drawer]).all()
