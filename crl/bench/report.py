@@ -67,7 +67,8 @@ def reported_runs(suite: Suite, preset: str, out: Path, runs: list[Run]) -> list
 # ------------------------------------------------------------------------------------------------ aggregation
 def read_run(run: Run) -> dict | None:
     """One finished run's numbers: sampled-action success, its per-group rates, random's, the last held-out
-    binary accuracy, and learning curves from metrics.csv."""
+    binary accuracy (the critic's fit) and BC loss, -log pi(a | s, g) (the actor's: the only offline signal of a
+    method without a critic, and the one a mixture policy's sweep needs), and learning curves from metrics.csv."""
     path = run.folder / "eval.json"
     if not path.is_file():
         return None
@@ -87,6 +88,7 @@ def read_run(run: Run) -> dict | None:
     # whose success curve is another task's, but whose critic is its own
     once = [(float(step), headline["success_rate"])] if borrowed and step is not None else []
     curves: dict[str, list[tuple[float, float]]] = {"success": once, "binary_accuracy": []}
+    bc_loss: list[float] = []
     metrics = trainer / "metrics.csv"
     keys = () if borrowed else (("eval/success_rate", "success"),)
     if metrics.is_file():
@@ -95,12 +97,15 @@ def read_run(run: Run) -> dict | None:
                 for key, name in (*keys, ("val/critic/binary_accuracy", "binary_accuracy")):
                     if r.get(key):
                         curves[name].append((float(r["step"]), float(r[key])))
+                if r.get("val/actor/bc_loss"):
+                    bc_loss.append(float(r["val/actor/bc_loss"]))
     row["curves"] = curves
     wall = run.folder / WALL_TIME
     timing = json.loads(wall.read_text()) if wall.is_file() else {}
     row["wall_min"], row["jobs"] = timing["seconds"] / 60 if timing else None, timing.get("jobs", 1)
     row["commit"], row["resumed_at"] = _attempt_commits(trainer)
     row["binary_accuracy"] = curves["binary_accuracy"][-1][1] if curves["binary_accuracy"] else None
+    row["bc_loss"] = bc_loss[-1] if bc_loss else None
     return row
 
 
@@ -118,9 +123,10 @@ def _attempt_commits(trainer: Path) -> tuple[str | None, list[str]]:
 
 # ------------------------------------------------------------------------------------- an earlier table merged
 # results.csv's columns, before and after one `success_<group>` column per goal group: written by `aggregate`,
-# read back by `rows_from_table`
+# read back by `rows_from_table`; the optional ones last, as tables written before them lack them
 CSV_LEADING = ("task", "cell", "seed", "step", "success")
 CSV_TRAILING = ("random", "binary_accuracy", "wall_min")
+CSV_OPTIONAL = ("bc_loss",)
 
 
 def rows_from_table(path: Path, suite: Suite) -> list[dict]:
@@ -150,7 +156,7 @@ def rows_from_table(path: Path, suite: Suite) -> list[dict]:
                          "step": number("step", int), "random": number("random"),
                          "groups": {g: v for g in groups if (v := number(f"success_{g}")) is not None},
                          "curves": {"success": [], "binary_accuracy": []}, "wall_min": number("wall_min"),
-                         "binary_accuracy": number("binary_accuracy")})
+                         "binary_accuracy": number("binary_accuracy"), "bc_loss": number("bc_loss")})
             if (run := (r["task"], r["cell"], rows[-1]["seed"])) in seen:
                 raise ConfigError(f"merge: {path} line {line}: {r['task']}'s {r['cell']} seed {r['seed']} is "
                                   "reported on an earlier line too (expected one row per run)")
@@ -230,12 +236,12 @@ def aggregate(suite: Suite, runs: list[Run], folder: Path, merge: Path | None = 
     groups = sorted({g for r in rows for g in r["groups"]})
     with (folder / "results.csv").open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow([*CSV_LEADING, *[f"success_{g}" for g in groups], *CSV_TRAILING])
+        writer.writerow([*CSV_LEADING, *[f"success_{g}" for g in groups], *CSV_TRAILING, *CSV_OPTIONAL])
         for r in rows:
             r = {**r, "wall_min": None if r["wall_min"] is None else round(r["wall_min"], 2)}
             # csv writes None (no value: a group the run lacks, no random baseline) as an empty cell
             writer.writerow([*(r[c] for c in CSV_LEADING), *(r["groups"].get(g) for g in groups),
-                             *(r[c] for c in CSV_TRAILING)])
+                             *(r[c] for c in CSV_TRAILING), *(r.get(c) for c in CSV_OPTIONAL)])
     table = summarise(rows, suite)
     setting = json.loads((folder / "suite.json").read_text()) if (folder / "suite.json").is_file() else None
     (folder / "results.md").write_text(results_markdown(suite, table, groups, setting, own, runs,
@@ -258,12 +264,14 @@ def summarise(rows: list[dict], suite: Suite) -> list[dict]:
             mean, std = _mean_std([r["success"] for r in mine])
             randoms = [r["random"] for r in mine if r["random"] is not None]
             accuracies = [r["binary_accuracy"] for r in mine if r["binary_accuracy"] is not None]
+            bc_losses = [r["bc_loss"] for r in mine if r.get("bc_loss") is not None]
             walls = [r["wall_min"] for r in mine if r.get("wall_min") is not None]
             out.append({"task": task, "cell": cell.name, "x": cell.x, "n": len(mine), "mean": mean, "std": std,
                         "groups": {g: _mean_std([r["groups"][g] for r in mine if g in r["groups"]])[0]
                                    for g in {g for r in mine for g in r["groups"]}},
                         "random": _mean_std(randoms)[0] if randoms else None,
                         "binary_accuracy": _mean_std(accuracies)[0] if accuracies else None,
+                        "bc_loss": _mean_std(bc_losses)[0] if bc_losses else None,
                         "wall_min": _mean_std(walls)[0] if walls else None})
     return out
 
@@ -394,14 +402,15 @@ def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], set
     for task in dict.fromkeys(t["task"] for t in table):
         groups = [g for g in all_groups if any(g in t["groups"] for t in table if t["task"] == task)]
         lines += [f"## {task}", "",
-                  "| " + " | ".join(["cell", "success", *groups, "random", "held-out binary acc.", "wall min", "n"])
-                  + " |",
-                  "| " + " | ".join(["---"] * (6 + len(groups))) + " |"]
+                  "| " + " | ".join(["cell", "success", *groups, "random", "held-out binary acc.",
+                                     "held-out BC loss", "wall min", "n"]) + " |",
+                  "| " + " | ".join(["---"] * (7 + len(groups))) + " |"]
         for t in (t for t in table if t["task"] == task):
             cells = [t["cell"], _success_text(t),
                      *[f"{t['groups'][g]:.2f}" if g in t["groups"] else "" for g in groups],
                      "" if t["random"] is None else f"{t['random']:.2f}",
                      "" if t["binary_accuracy"] is None else f"{t['binary_accuracy']:.3f}",
+                     "" if t.get("bc_loss") is None else f"{t['bc_loss']:.2f}",
                      "" if t.get("wall_min") is None else f"{t['wall_min']:.1f}", str(t["n"])]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
