@@ -190,7 +190,7 @@ def test_a_run_on_borrowed_weights_has_its_own_final_success_on_the_curve_and_it
     (borrower.folder / "eval.json").write_text(json.dumps({"sampled": {"success_rate": 0.1}}))
     row = read_run(borrower)
     assert row["step"] == 30 and row["success"] == 0.1
-    assert row["curves"] == {"success": [(30.0, 0.1)], "binary_accuracy": [(10.0, 0.7), (20.0, 0.8)]}
+    assert row["curves"] == {"success": [(30.0, 0.1)], "binary_accuracy": [(10.0, 0.7), (20.0, 0.8)], "bc_loss": []}
 
 
 def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replacing_it(tmp_path):

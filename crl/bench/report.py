@@ -65,6 +65,10 @@ def reported_runs(suite: Suite, preset: str, out: Path, runs: list[Run]) -> list
 
 
 # ------------------------------------------------------------------------------------------------ aggregation
+# the held-out metrics a row reports at its last validation: the critic's fit and the actor's
+HELD_OUT = (("val/critic/binary_accuracy", "binary_accuracy"), ("val/actor/bc_loss", "bc_loss"))
+
+
 def read_run(run: Run) -> dict | None:
     """One finished run's numbers: sampled-action success, its per-group rates, random's, the last held-out
     binary accuracy (the critic's fit) and BC loss, -log pi(a | s, g) (the actor's: the only offline signal of a
@@ -87,25 +91,21 @@ def read_run(run: Run) -> dict | None:
     # a run on borrowed weights evaluated its task once, on the final weights; its metrics.csv is the trainer's,
     # whose success curve is another task's, but whose critic is its own
     once = [(float(step), headline["success_rate"])] if borrowed and step is not None else []
-    curves: dict[str, list[tuple[float, float]]] = {"success": once, "binary_accuracy": []}
-    bc_loss: list[float] = []
+    curves: dict[str, list[tuple[float, float]]] = {"success": once, **{name: [] for _, name in HELD_OUT}}
     metrics = trainer / "metrics.csv"
     keys = () if borrowed else (("eval/success_rate", "success"),)
     if metrics.is_file():
         with metrics.open() as f:
             for r in csv.DictReader(f):
-                for key, name in (*keys, ("val/critic/binary_accuracy", "binary_accuracy")):
+                for key, name in (*keys, *HELD_OUT):
                     if r.get(key):
                         curves[name].append((float(r["step"]), float(r[key])))
-                if r.get("val/actor/bc_loss"):
-                    bc_loss.append(float(r["val/actor/bc_loss"]))
     row["curves"] = curves
     wall = run.folder / WALL_TIME
     timing = json.loads(wall.read_text()) if wall.is_file() else {}
     row["wall_min"], row["jobs"] = timing["seconds"] / 60 if timing else None, timing.get("jobs", 1)
     row["commit"], row["resumed_at"] = _attempt_commits(trainer)
-    row["binary_accuracy"] = curves["binary_accuracy"][-1][1] if curves["binary_accuracy"] else None
-    row["bc_loss"] = bc_loss[-1] if bc_loss else None
+    row |= {name: curves[name][-1][1] if curves[name] else None for _, name in HELD_OUT}
     return row
 
 
@@ -155,8 +155,8 @@ def rows_from_table(path: Path, suite: Suite) -> list[dict]:
                          "x": cells[r["cell"]].x, "success": number("success", required=True),
                          "step": number("step", int), "random": number("random"),
                          "groups": {g: v for g in groups if (v := number(f"success_{g}")) is not None},
-                         "curves": {"success": [], "binary_accuracy": []}, "wall_min": number("wall_min"),
-                         "binary_accuracy": number("binary_accuracy"), "bc_loss": number("bc_loss")})
+                         "curves": {"success": [], **{name: [] for _, name in HELD_OUT}},
+                         "wall_min": number("wall_min"), **{name: number(name) for _, name in HELD_OUT}})
             if (run := (r["task"], r["cell"], rows[-1]["seed"])) in seen:
                 raise ConfigError(f"merge: {path} line {line}: {r['task']}'s {r['cell']} seed {r['seed']} is "
                                   "reported on an earlier line too (expected one row per run)")
@@ -241,7 +241,7 @@ def aggregate(suite: Suite, runs: list[Run], folder: Path, merge: Path | None = 
             r = {**r, "wall_min": None if r["wall_min"] is None else round(r["wall_min"], 2)}
             # csv writes None (no value: a group the run lacks, no random baseline) as an empty cell
             writer.writerow([*(r[c] for c in CSV_LEADING), *(r["groups"].get(g) for g in groups),
-                             *(r[c] for c in CSV_TRAILING), *(r.get(c) for c in CSV_OPTIONAL)])
+                             *(r[c] for c in (*CSV_TRAILING, *CSV_OPTIONAL))])
     table = summarise(rows, suite)
     setting = json.loads((folder / "suite.json").read_text()) if (folder / "suite.json").is_file() else None
     (folder / "results.md").write_text(results_markdown(suite, table, groups, setting, own, runs,
@@ -253,6 +253,12 @@ def aggregate(suite: Suite, runs: list[Run], folder: Path, merge: Path | None = 
     return {"rows": rows, "table": table, "merged": len(earlier)}
 
 
+def _mean_of(rows: list[dict], key: str) -> float | None:
+    """The mean of `key` over the rows that have a value for it (None where none has)."""
+    values = [r[key] for r in rows if r.get(key) is not None]
+    return _mean_std(values)[0] if values else None
+
+
 def summarise(rows: list[dict], suite: Suite) -> list[dict]:
     """Mean ± std over seeds for each (task, cell), in the suite's order."""
     out = []
@@ -262,17 +268,10 @@ def summarise(rows: list[dict], suite: Suite) -> list[dict]:
             if not mine:
                 continue
             mean, std = _mean_std([r["success"] for r in mine])
-            randoms = [r["random"] for r in mine if r["random"] is not None]
-            accuracies = [r["binary_accuracy"] for r in mine if r["binary_accuracy"] is not None]
-            bc_losses = [r["bc_loss"] for r in mine if r.get("bc_loss") is not None]
-            walls = [r["wall_min"] for r in mine if r.get("wall_min") is not None]
             out.append({"task": task, "cell": cell.name, "x": cell.x, "n": len(mine), "mean": mean, "std": std,
                         "groups": {g: _mean_std([r["groups"][g] for r in mine if g in r["groups"]])[0]
                                    for g in {g for r in mine for g in r["groups"]}},
-                        "random": _mean_std(randoms)[0] if randoms else None,
-                        "binary_accuracy": _mean_std(accuracies)[0] if accuracies else None,
-                        "bc_loss": _mean_std(bc_losses)[0] if bc_losses else None,
-                        "wall_min": _mean_std(walls)[0] if walls else None})
+                        **{key: _mean_of(mine, key) for key in ("random", "binary_accuracy", "bc_loss", "wall_min")}})
     return out
 
 
@@ -410,7 +409,7 @@ def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], set
                      *[f"{t['groups'][g]:.2f}" if g in t["groups"] else "" for g in groups],
                      "" if t["random"] is None else f"{t['random']:.2f}",
                      "" if t["binary_accuracy"] is None else f"{t['binary_accuracy']:.3f}",
-                     "" if t.get("bc_loss") is None else f"{t['bc_loss']:.2f}",
+                     "" if t["bc_loss"] is None else f"{t['bc_loss']:.2f}",
                      "" if t.get("wall_min") is None else f"{t['wall_min']:.1f}", str(t["n"])]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
