@@ -29,6 +29,7 @@ from crl.losses import actor_loss, contrastive_metrics, mc_critic_loss, td_criti
 from crl.networks import (
     ConvEncoder,
     ResNetEncoder,
+    build_actor,
     build_networks,
     load_resnet18_weights,
     read_resnet18_weights,
@@ -63,7 +64,8 @@ class GoalConditionedModule(L.LightningModule):
 
     `obs_shape` is (H, W, C) for image observations and (S,) for states; `state_stats` ({"mean", "std"} of the
     training data's states) standardise state inputs inside the networks. Subclasses build their networks in
-    `__init__` after this one and name the validation metric their best checkpoint is chosen by."""
+    `create_networks` (by default the actor alone) and name the validation metric their best checkpoint is chosen
+    by."""
 
     checkpoint_monitor = "val/critic/loss"
     batch_fields: tuple[str, ...] = ()  # frames beyond (s, a, s', g) the loader must gather
@@ -85,7 +87,14 @@ class GoalConditionedModule(L.LightningModule):
         stats = action_stats or {"mean": [0.0] * action_dim, "std": [1.0] * action_dim}
         self.register_buffer("action_mean", torch.tensor(stats["mean"], dtype=torch.float32))
         self.register_buffer("action_std", torch.tensor(stats["std"], dtype=torch.float32))
-        self.actor_average: AveragedModel | None = None  # `keep_actor_average`, once a subclass has built its actor
+        self.actor_average: AveragedModel | None = None
+        self.create_networks(tuple(obs_shape), action_dim, state_stats)
+        self.keep_actor_average()
+
+    def create_networks(self, obs_shape: tuple[int, ...], action_dim: int, state_stats: dict | None) -> None:
+        """Build the algorithm's networks, called once by `__init__`: here the policy `self.actor` alone
+        (behaviour cloning's); an algorithm with a critic or value networks extends it."""
+        self.actor = build_actor(self.algo, obs_shape, action_dim, state_stats)
 
     @classmethod
     def for_data(cls, cfg, datamodule) -> GoalConditionedModule:
@@ -111,7 +120,7 @@ class GoalConditionedModule(L.LightningModule):
         the actor that trains. The average is what `policy_actor` returns: evaluation, the checkpoint's policy and
         export act with it. Behaviour cloning's closed-loop success swings between checkpoints a few thousand steps
         apart far more than its evaluation noise (docs/dataset-size.md); the average is the usual remedy (Polyak &
-        Juditsky 1992). Subclasses call this once their actor is built; it holds no gradient, so no optimiser or DDP
+        Juditsky 1992). Set up by `__init__` once the networks are built; it holds no gradient, so no optimiser or DDP
         reducer sees it."""
         if self.algo.actor_ema > 0:
             self.actor_average = AveragedModel(self.actor, multi_avg_fn=get_ema_multi_avg_fn(self.algo.actor_ema),
@@ -218,12 +227,8 @@ def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
 class StableCRL(GoalConditionedModule):
     """Stable contrastive RL: the Gaussian actor and the contrastive critic of the paper (App. D)."""
 
-    def __init__(self, config: dict, obs_shape: tuple[int, ...], action_dim: int,
-                 action_low: list[float], action_high: list[float], action_stats: dict | None = None,
-                 state_stats: dict | None = None, kind: str = "stable_crl"):
-        super().__init__(config, obs_shape, action_dim, action_low, action_high, action_stats, state_stats, kind)
-        self.actor, self.critic = build_networks(self.algo, tuple(obs_shape), action_dim, state_stats)
-        self.keep_actor_average()
+    def create_networks(self, obs_shape: tuple[int, ...], action_dim: int, state_stats: dict | None) -> None:
+        self.actor, self.critic = build_networks(self.algo, obs_shape, action_dim, state_stats)
         self.td = CriticObjective(self.algo.critic_objective) is CriticObjective.td
         if self.td:
             self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)

@@ -6,7 +6,6 @@ import torch
 
 from crl.baselines.losses import weighted_bc_loss
 from crl.module import _TRAIN_STREAM, GoalConditionedModule
-from crl.networks import build_actor
 
 
 class GCBC(GoalConditionedModule):
@@ -15,13 +14,6 @@ class GCBC(GoalConditionedModule):
     critic."""
 
     checkpoint_monitor = "val/actor/bc_loss"
-
-    def __init__(self, config: dict, obs_shape: tuple[int, ...], action_dim: int,
-                 action_low: list[float], action_high: list[float], action_stats: dict | None = None,
-                 state_stats: dict | None = None, kind: str = "stable_crl"):
-        super().__init__(config, obs_shape, action_dim, action_low, action_high, action_stats, state_stats, kind)
-        self.actor = build_actor(self.algo, tuple(obs_shape), action_dim, state_stats)
-        self.keep_actor_average()
 
     def compute_loss(self, batch: dict[str, torch.Tensor], generator: torch.Generator
                      ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:

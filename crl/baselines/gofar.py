@@ -19,12 +19,10 @@ class GoFAR(ValueWeightedBC):
     batch_fields = ("initial_observation",)
     positive_goals = False  # its reward comes from the discriminator
 
-    def __init__(self, config: dict, obs_shape: tuple[int, ...], action_dim: int,
-                 action_low: list[float], action_high: list[float], action_stats: dict | None = None,
-                 state_stats: dict | None = None, kind: str = "stable_crl"):
-        super().__init__(config, obs_shape, action_dim, action_low, action_high, action_stats, state_stats, kind)
-        self.values["v"] = build_goal_value(self.algo, tuple(obs_shape), 0, 1, state_stats)
-        self.values["discriminator"] = build_goal_value(self.algo, tuple(obs_shape), 0, 1, state_stats)
+    def create_networks(self, obs_shape: tuple[int, ...], action_dim: int, state_stats: dict | None) -> None:
+        super().create_networks(obs_shape, action_dim, state_stats)
+        self.values["v"] = build_goal_value(self.algo, obs_shape, 0, 1, state_stats)
+        self.values["discriminator"] = build_goal_value(self.algo, obs_shape, 0, 1, state_stats)
         self.targets["v"] = copy.deepcopy(self.values["v"]).requires_grad_(False)
 
     def value_objective(self, batch: dict[str, torch.Tensor]

@@ -14,7 +14,6 @@ from torch import nn
 
 from crl.baselines.losses import weighted_bc_loss
 from crl.module import _VAL_STREAM, GoalConditionedModule, polyak_update
-from crl.networks import build_actor
 
 
 def replace_goals_by_next(batch: dict[str, torch.Tensor], prob: float, generator: torch.Generator
@@ -29,18 +28,15 @@ def replace_goals_by_next(batch: dict[str, torch.Tensor], prob: float, generator
 
 
 class ValueWeightedBC(GoalConditionedModule):
-    """Subclasses build `self.values` (an nn.ModuleDict of what the value optimiser trains) and `self.targets`
-    (Polyak-averaged copies of some of them, or none), and define `value_objective(batch)`: (value loss, actor
-    weights (B,), metrics) of a batch whose goals already include the positives."""
+    """Subclasses fill, in `create_networks` after this class's, `self.values` (an nn.ModuleDict of what the value
+    optimiser trains) and `self.targets` (Polyak-averaged copies of some of them, or none), and define
+    `value_objective(batch)`: (value loss, actor weights (B,), metrics) of a batch whose goals already include the
+    positives."""
 
     positive_goals = True  # learns from the reward 1[g = s']: replace a share of goals by s' (`replace_goals_by_next`)
 
-    def __init__(self, config: dict, obs_shape: tuple[int, ...], action_dim: int,
-                 action_low: list[float], action_high: list[float], action_stats: dict | None = None,
-                 state_stats: dict | None = None, kind: str = "stable_crl"):
-        super().__init__(config, obs_shape, action_dim, action_low, action_high, action_stats, state_stats, kind)
-        self.actor = build_actor(self.algo, tuple(obs_shape), action_dim, state_stats)
-        self.keep_actor_average()
+    def create_networks(self, obs_shape: tuple[int, ...], action_dim: int, state_stats: dict | None) -> None:
+        super().create_networks(obs_shape, action_dim, state_stats)
         self.values: nn.ModuleDict = nn.ModuleDict()
         self.targets: nn.ModuleDict = nn.ModuleDict()
 
