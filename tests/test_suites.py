@@ -127,7 +127,7 @@ def test_a_runs_command_has_preset_task_cell_seed_and_resumes_from_its_newest_ch
 
 
 def _finished(run: Run, success: float, close: float, open_: float, random: float, accuracy: list[float],
-              bc_loss: list[float] = ()):
+              bc_loss: list[float] = (), categorical: list[float] = ()):
     run.folder.mkdir(parents=True)
     groups = {"close": {"success_rate": close, "num_goals": 20}, "open": {"success_rate": open_, "num_goals": 30}}
     report = {"step": 30, "success_rate": success, "num_goals": 50,
@@ -135,10 +135,13 @@ def _finished(run: Run, success: float, close: float, open_: float, random: floa
               "random_policy": {"success_rate": random}}
     (run.folder / "eval.json").write_text(json.dumps(report))
     rows = [{"step": 10 * (i + 1), "val/critic/binary_accuracy": a} for i, a in enumerate(accuracy)]
+    for row, c in zip(rows, categorical, strict=False):
+        row["val/critic/categorical_accuracy"] = c
     rows += [{"step": 10 * (i + 1), "val/actor/bc_loss": b} for i, b in enumerate(bc_loss)]  # Lightning's own rows
     rows.append({"step": 30, "eval/success_rate": success})
     with (run.folder / "metrics.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, ["step", "val/critic/binary_accuracy", "val/actor/bc_loss", "eval/success_rate"])
+        writer = csv.DictWriter(f, ["step", "val/critic/binary_accuracy", "val/critic/categorical_accuracy",
+                                    "val/actor/bc_loss", "eval/success_rate"])
         writer.writeheader()
         writer.writerows(rows)
 
@@ -147,8 +150,8 @@ def test_the_aggregate_gives_mean_and_std_over_seeds_per_cell_with_groups_random
     suite = SUITES["comparison"]
     runs = plan(suite, "state", 2, tmp_path, tasks=("drawer",), cells=("stable_crl", "gcbc"))
     by = {(r.cell.name, r.seed): r for r in runs}
-    _finished(by["stable_crl", 0], 0.6, 0.9, 0.4, 0.34, [0.7, 0.8], [9.0, 5.0])
-    _finished(by["stable_crl", 1], 0.4, 0.7, 0.2, 0.34, [0.6, 0.9], [8.0, 4.0])
+    _finished(by["stable_crl", 0], 0.6, 0.9, 0.4, 0.34, [0.7, 0.8], [9.0, 5.0], [0.01, 0.05])
+    _finished(by["stable_crl", 1], 0.4, 0.7, 0.2, 0.34, [0.6, 0.996], [8.0, 4.0], [0.01, 0.004])  # at chance
     _finished(by["gcbc", 0], 0.2, 0.5, 0.0, 0.34, [], [3.5])  # gcbc seed 1 has not finished: left out, n = 1
     _add_wall_time(by["stable_crl", 0].folder, 240.0)
     _add_wall_time(by["stable_crl", 0].folder, 120.0)  # interrupted, then resumed: both attempts count
@@ -160,20 +163,22 @@ def test_the_aggregate_gives_mean_and_std_over_seeds_per_cell_with_groups_random
     assert table["stable_crl"]["mean"] == pytest.approx(0.5)
     assert table["stable_crl"]["std"] == pytest.approx(0.1414, abs=1e-4)  # sample std of (0.6, 0.4)
     assert table["stable_crl"]["groups"] == pytest.approx({"close": 0.8, "open": 0.3})
-    assert table["stable_crl"]["binary_accuracy"] == pytest.approx(0.85)  # the last held-out value, averaged
+    assert table["stable_crl"]["binary_accuracy"] == pytest.approx(0.898)  # the last held-out value, averaged
+    assert table["stable_crl"]["categorical_accuracy"] == pytest.approx(0.027)
     assert (table["gcbc"]["n"], table["gcbc"]["std"], table["gcbc"]["binary_accuracy"]) == (1, 0.0, None)
     assert (table["stable_crl"]["bc_loss"], table["gcbc"]["bc_loss"]) == (4.5, 3.5)  # the last held-out, averaged
     folder = tmp_path / "comparison"
     md = (folder / "results.md").read_text()
-    assert "| stable_crl | 0.50 ± 0.14 | 0.80 | 0.30 | 0.34 | 0.850 | 4.50 | 4.5 | 2 |" in md  # (6 + 3 min) / 2
-    assert "| gcbc | 0.20 | 0.50 | 0.00 | 0.34 |  | 3.50 |  | 1 |" in md
+    assert "| stable_crl | 0.50 ± 0.14 | 0.80 | 0.30 | 0.34 | 0.898 | 0.027 | 4.50 | 4.5 | 2 |" in md  # (6 + 3) / 2
+    assert "| gcbc | 0.20 | 0.50 | 0.00 | 0.34 |  |  | 3.50 |  | 1 |" in md
     # the command of the whole plan, not of what has finished so far
     assert ("`python -m crl.bench suite=comparison seeds=2 preset=state tasks=drawer cells=stable_crl,gcbc "
             "trainer.max_steps=30 out=<dir>` (preset `state`: `experiment=state`): 3 of its 4 runs finished") in md
     with (folder / "results.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert [(r["cell"], r["seed"], float(r["success"]), r["wall_min"], r["bc_loss"]) for r in rows] == [
-        ("stable_crl", "0", 0.6, "6.0", "5.0"), ("gcbc", "0", 0.2, "", "3.5"), ("stable_crl", "1", 0.4, "3.0", "4.0")]
+    assert [(r["cell"], r["seed"], float(r["success"]), r["wall_min"], r["bc_loss"], r["categorical_accuracy"])
+            for r in rows] == [("stable_crl", "0", 0.6, "6.0", "5.0", "0.05"), ("gcbc", "0", 0.2, "", "3.5", ""),
+                               ("stable_crl", "1", 0.4, "3.0", "4.0", "0.004")]
     for png in ("comparison.png", "comparison-curves.png"):
         assert (folder / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -190,7 +195,8 @@ def test_a_run_on_borrowed_weights_has_its_own_final_success_on_the_curve_and_it
     (borrower.folder / "eval.json").write_text(json.dumps({"sampled": {"success_rate": 0.1}}))
     row = read_run(borrower)
     assert row["step"] == 30 and row["success"] == 0.1
-    assert row["curves"] == {"success": [(30.0, 0.1)], "binary_accuracy": [(10.0, 0.7), (20.0, 0.8)], "bc_loss": []}
+    assert row["curves"] == {"success": [(30.0, 0.1)], "binary_accuracy": [(10.0, 0.7), (20.0, 0.8)], "bc_loss": [],
+                             "categorical_accuracy": []}
 
 
 def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replacing_it(tmp_path):
@@ -208,7 +214,7 @@ def test_part_of_a_suite_run_into_its_folder_adds_to_the_table_instead_of_replac
     assert reported == whole  # three cells, seeds 0-2
     aggregate(suite, reported, tmp_path / "comparison")
     md = (tmp_path / "comparison" / "results.md").read_text()
-    assert "| gciql | 0.50 ± 0.00 | 0.60 | 0.40 | 0.34 |  |  |  | 2 |" in md
+    assert "| gciql | 0.50 ± 0.00 | 0.60 | 0.40 | 0.34 |  |  |  |  | 2 |" in md
     assert ("`python -m crl.bench suite=comparison seeds=3 preset=cpu tasks=drawer cells=stable_crl,gcbc,gciql "
             "out=<dir>` (preset `cpu`: `experiment=default`): 4 of its 9 runs finished") in md
     fresh = plan(suite, "cpu", 2, tmp_path / "new", tasks=("drawer",), cells=("stable_crl", "gcbc"))
@@ -302,7 +308,7 @@ def test_merge_adds_an_earlier_tables_rows_to_the_folders_and_quotes_that_tables
             ("no_layernorm", "1", "0.5"), ("stable_crl", "2", "0.9"), ("no_layernorm", "2", "0.1")]
     md = (folder / "results.md").read_text()
     # (0.7, 0.5, 0.9): mean 0.7, std 0.2; held-out BC loss (7, 5, 9), the merged rows' read back from their csv
-    assert "| stable_crl | 0.70 ± 0.20 | 0.70 | 0.70 | 0.34 | 0.800 | 7.00 |" in md
+    assert "| stable_crl | 0.70 ± 0.20 | 0.70 | 0.70 | 0.34 | 0.800 |  | 7.00 |" in md
     assert "| no_layernorm | 0.30 ± 0.20 |" in md
     assert ("`python -m crl.bench suite=ablation seeds=2:3 preset=cpu cells=stable_crl,no_layernorm out=<dir>` "
             "(preset `cpu`: `experiment=default`): 2 of its 2 runs finished. The table adds 4 rows of "
@@ -322,7 +328,7 @@ def test_merge_names_each_cells_seeds_where_the_cells_of_the_earlier_table_have_
     assert (f"The table adds 3 rows of `{earlier}` (seeds 0, 1 of stable_crl, seed 0 of init=1e-4), runs whose "
             "folders are not in this one") in md
     # a table written before the BC-loss column merges: its rows have none, the cell's is this folder's run's
-    assert "| stable_crl | 0.70 ± 0.20 | 0.90 | 0.90 | 0.34 | 0.800 | 9.00 | 1.0 | 3 |" in md
+    assert "| stable_crl | 0.70 ± 0.20 | 0.90 | 0.90 | 0.34 | 0.800 |  | 9.00 | 1.0 | 3 |" in md
 
 
 def test_merge_refuses_a_run_both_tables_report_and_a_row_it_cannot_read_and_writes_nothing(tmp_path, capsys):

@@ -65,8 +65,11 @@ def reported_runs(suite: Suite, preset: str, out: Path, runs: list[Run]) -> list
 
 
 # ------------------------------------------------------------------------------------------------ aggregation
-# the held-out metrics a row reports at its last validation: the critic's fit and the actor's
-HELD_OUT = (("val/critic/binary_accuracy", "binary_accuracy"), ("val/actor/bc_loss", "bc_loss"))
+# the held-out metrics a row reports at its last validation: the critic's fit and the actor's. Binary accuracy is the
+# paper's; a critic stuck at chance, calling every pair negative, scores its highest, 1 - 1/B, and only categorical
+# accuracy (chance 1/B) shows it
+HELD_OUT = (("val/critic/binary_accuracy", "binary_accuracy"), ("val/actor/bc_loss", "bc_loss"),
+            ("val/critic/categorical_accuracy", "categorical_accuracy"))
 
 
 def read_run(run: Run) -> dict | None:
@@ -126,7 +129,7 @@ def _attempt_commits(trainer: Path) -> tuple[str | None, list[str]]:
 # read back by `rows_from_table`; the optional ones last, as tables written before them lack them
 CSV_LEADING = ("task", "cell", "seed", "step", "success")
 CSV_TRAILING = ("random", "binary_accuracy", "wall_min")
-CSV_OPTIONAL = ("bc_loss",)
+CSV_OPTIONAL = ("bc_loss", "categorical_accuracy")
 
 
 def rows_from_table(path: Path, suite: Suite) -> list[dict]:
@@ -271,7 +274,7 @@ def summarise(rows: list[dict], suite: Suite) -> list[dict]:
             out.append({"task": task, "cell": cell.name, "x": cell.x, "n": len(mine), "mean": mean, "std": std,
                         "groups": {g: _mean_std([r["groups"][g] for r in mine if g in r["groups"]])[0]
                                    for g in {g for r in mine for g in r["groups"]}},
-                        **{key: _mean_of(mine, key) for key in ("random", "binary_accuracy", "bc_loss", "wall_min")}})
+                        **{key: _mean_of(mine, key) for key in ("random", "wall_min", *(n for _, n in HELD_OUT))}})
     return out
 
 
@@ -402,13 +405,14 @@ def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], set
         groups = [g for g in all_groups if any(g in t["groups"] for t in table if t["task"] == task)]
         lines += [f"## {task}", "",
                   "| " + " | ".join(["cell", "success", *groups, "random", "held-out binary acc.",
-                                     "held-out BC loss", "wall min", "n"]) + " |",
-                  "| " + " | ".join(["---"] * (7 + len(groups))) + " |"]
+                                     "held-out categorical acc.", "held-out BC loss", "wall min", "n"]) + " |",
+                  "| " + " | ".join(["---"] * (8 + len(groups))) + " |"]
         for t in (t for t in table if t["task"] == task):
             cells = [t["cell"], _success_text(t),
                      *[f"{t['groups'][g]:.2f}" if g in t["groups"] else "" for g in groups],
                      "" if t["random"] is None else f"{t['random']:.2f}",
                      "" if t["binary_accuracy"] is None else f"{t['binary_accuracy']:.3f}",
+                     "" if t["categorical_accuracy"] is None else f"{t['categorical_accuracy']:.3f}",
                      "" if t["bc_loss"] is None else f"{t['bc_loss']:.2f}",
                      "" if t.get("wall_min") is None else f"{t['wall_min']:.1f}", str(t["n"])]
             lines.append("| " + " | ".join(cells) + " |")
