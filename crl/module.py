@@ -93,7 +93,7 @@ class GoalConditionedModule(L.LightningModule):
 
     def create_networks(self, obs_shape: tuple[int, ...], action_dim: int, state_stats: dict | None) -> None:
         """Build the algorithm's networks, called once by `__init__`: here the policy `self.actor` alone
-        (behaviour cloning's); an algorithm with a critic or value networks extends it."""
+        (behaviour cloning's); an algorithm with a critic or value networks overrides it."""
         self.actor = build_actor(self.algo, obs_shape, action_dim, state_stats)
 
     @classmethod

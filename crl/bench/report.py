@@ -67,15 +67,17 @@ def reported_runs(suite: Suite, preset: str, out: Path, runs: list[Run]) -> list
 # ------------------------------------------------------------------------------------------------ aggregation
 # the held-out metrics a row reports at its last validation: the critic's fit and the actor's. Binary accuracy is the
 # paper's; a critic stuck at chance, calling every pair negative, scores its highest, 1 - 1/B, and only categorical
-# accuracy (chance 1/B) shows it
-HELD_OUT = (("val/critic/binary_accuracy", "binary_accuracy"), ("val/actor/bc_loss", "bc_loss"),
-            ("val/critic/categorical_accuracy", "categorical_accuracy"))
+# accuracy (chance 1/B) shows it. (metrics.csv key, row key, results.md heading, its format), in the table's order
+HELD_OUT_COLUMNS = (("val/critic/binary_accuracy", "binary_accuracy", "held-out binary acc.", ".3f"),
+                    ("val/critic/categorical_accuracy", "categorical_accuracy", "held-out categorical acc.", ".3f"),
+                    ("val/actor/bc_loss", "bc_loss", "held-out BC loss", ".2f"))
+HELD_OUT = tuple((key, name) for key, name, _, _ in HELD_OUT_COLUMNS)
 
 
 def read_run(run: Run) -> dict | None:
     """One finished run's numbers: sampled-action success, its per-group rates, random's, the last held-out
-    binary accuracy (the critic's fit) and BC loss, -log pi(a | s, g) (the actor's: the only offline signal of a
-    method without a critic, and the one a mixture policy's sweep needs), and learning curves from metrics.csv."""
+    metrics (`HELD_OUT`: the critic's binary and categorical accuracy; the actor's BC loss, -log pi(a | s, g), the
+    only offline signal of a method without a critic), and learning curves from metrics.csv."""
     path = run.folder / "eval.json"
     if not path.is_file():
         return None
@@ -404,16 +406,14 @@ def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], set
     for task in dict.fromkeys(t["task"] for t in table):
         groups = [g for g in all_groups if any(g in t["groups"] for t in table if t["task"] == task)]
         lines += [f"## {task}", "",
-                  "| " + " | ".join(["cell", "success", *groups, "random", "held-out binary acc.",
-                                     "held-out categorical acc.", "held-out BC loss", "wall min", "n"]) + " |",
-                  "| " + " | ".join(["---"] * (8 + len(groups))) + " |"]
+                  "| " + " | ".join(["cell", "success", *groups, "random",
+                                     *(heading for _, _, heading, _ in HELD_OUT_COLUMNS), "wall min", "n"]) + " |",
+                  "| " + " | ".join(["---"] * (5 + len(groups) + len(HELD_OUT_COLUMNS))) + " |"]
         for t in (t for t in table if t["task"] == task):
             cells = [t["cell"], _success_text(t),
                      *[f"{t['groups'][g]:.2f}" if g in t["groups"] else "" for g in groups],
                      "" if t["random"] is None else f"{t['random']:.2f}",
-                     "" if t["binary_accuracy"] is None else f"{t['binary_accuracy']:.3f}",
-                     "" if t["categorical_accuracy"] is None else f"{t['categorical_accuracy']:.3f}",
-                     "" if t["bc_loss"] is None else f"{t['bc_loss']:.2f}",
+                     *("" if t[name] is None else format(t[name], fmt) for _, name, _, fmt in HELD_OUT_COLUMNS),
                      "" if t.get("wall_min") is None else f"{t['wall_min']:.1f}", str(t["n"])]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
