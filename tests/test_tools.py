@@ -156,6 +156,22 @@ def test_the_mixture_summary_reads_weights_distances_and_a_reference_in_units_of
 
 # --- each script end to end on one tiny run ---
 
+def test_effective_rank_counts_the_directions_a_batch_varies_along():
+    probe = tool("critic_collapse_probe")
+    e = torch.eye(3)
+    assert probe.effective_rank(torch.outer(torch.tensor([1.0, -2.0, 3.0, 0.5]), e[0])) == pytest.approx(1.0)
+    assert probe.effective_rank(torch.stack([e[0], -e[0], e[1], -e[1]])) == pytest.approx(2.0)  # two, alike
+    assert probe.effective_rank(torch.ones(4, 3)) == pytest.approx(1.0)  # no variation at all: not a nan
+
+
+def test_mean_cosine_is_one_for_a_collapsed_batch_and_averages_distinct_pairs_only():
+    probe = tool("critic_collapse_probe")
+    assert probe.mean_cosine(torch.tensor([[2.0, 1.0]] * 5)) == pytest.approx(1.0)
+    e = torch.eye(2)
+    # each row has one opposite (cosine -1) and two orthogonal rows among the 4 * 3 ordered pairs
+    assert probe.mean_cosine(torch.stack([e[0], -e[0], e[1], -e[1]])) == pytest.approx(-1 / 3)
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """A state-based stable-CRL run of 10 steps on a 400-transition tabletop dataset, evaluated on 2 drawer goals."""
@@ -215,6 +231,10 @@ def test_reach_approach_critic_and_fit_gap_probes_run_on_a_run_folder(tiny_run, 
     # --moved 0: every episode's start, each of them a training or a held-out one
     assert int(labels[2][1]) == int(labels[3][1]) + int(labels[4][1]) == episodes and int(labels[4][1]) > 0
     assert int(labels[5][1]) + int(labels[6][1]) == 2  # the run's two evaluation goals, each in one direction
+
+    out = run_tool("critic_collapse_probe", [run, "--data", data, "--batch", 32], capsys, monkeypatch)
+    assert out.startswith(f"{run}:\n") and len(re.findall(r"std over batch \d\.\d{3}e[-+]\d\d  mean \|x\|", out)) == 4
+    assert re.search(r"categorical accuracy \d\.\d{3} \(chance 0\.031\)", out)  # chance is 1/32
 
     out = run_tool("fit_gap", [run], capsys, monkeypatch)
     assert out.startswith("run: step 10; BC train") and out.rstrip().endswith(f"success {report['success_rate']:.2f}")
