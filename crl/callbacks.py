@@ -1,5 +1,6 @@
-"""Lightning callbacks of the project's own: periodic and final evaluation in the task's environment, and the
-step count a run shows (a progress bar in a terminal, a line per validation in a log)."""
+"""Lightning callbacks of the project's own: periodic and final evaluation in the task's environment, the step
+count a run shows (a progress bar in a terminal, a line per validation in a log), and a warning when training ends
+with the critic at chance."""
 
 from __future__ import annotations
 
@@ -125,3 +126,31 @@ class ProgressLog(L.Callback):
         print(f"step {step}/{trainer.max_steps}: {per_step:.3f} s/step since step {then_step}, training left "
               f"{left}{loss}", flush=True)
         self.mark = (now, step)
+
+
+class CriticAtChance(L.Callback):
+    """A warning at the end of training when the critic's last held-out categorical accuracy (the share of rows
+    whose positive goal has the row's largest logit) is under twice chance, 1/B for B the batch each process
+    contrasts. Such a critic ranks no goal above another, so the actor's Q term is flat and the policy it trained is
+    behaviour cloning. Binary accuracy hides it: a critic that calls every pair negative scores 1 - 1/B, the
+    highest of any. Methods that log no categorical accuracy (GCBC and the value-weighted baselines) get no line.
+
+    Twice chance separates the cases measured from images on `drawer` (docs/results.md): critics that learn score
+    2.2-4.4/B at their first validation (step 500) and 10-30/B at 9000 steps; a (1024, 4) critic that never left
+    chance scored 1.0-1.3/B throughout."""
+
+    KEY = "val/critic/categorical_accuracy"
+
+    def __init__(self, batch_size: int):
+        self.batch_size = batch_size
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        value = trainer.callback_metrics.get(self.KEY)
+        if value is None or not trainer.is_global_zero:
+            return
+        chance = 1 / (self.batch_size // trainer.world_size)  # each process contrasts within its share of the batch
+        if float(value) < 2 * chance:
+            print(f"warning: training ended (step {trainer.global_step}) with the critic at chance: its last held-out "
+                  f"categorical accuracy is {float(value):.4f}, against 1/B = {chance:.4f}. It ranks no goal above "
+                  "another, so the policy is behaviour cloning; tools/critic_collapse_probe.py tells whether it is "
+                  "still near its cold init or maps every input to one representation", flush=True)

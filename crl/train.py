@@ -272,7 +272,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
     from lightning.pytorch.callbacks import ModelCheckpoint
 
     from crl.algorithms import module_class
-    from crl.callbacks import GoalEvaluation, ProgressLog, StepProgressBar
+    from crl.callbacks import CriticAtChance, GoalEvaluation, ProgressLog, StepProgressBar
     from crl.checkpoint_io import AtomicCheckpointIO
     from crl.loggers import FlushMetricsAtCheckpoints, make_loggers
     from crl.perf import build_at_effective_precision
@@ -288,6 +288,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path, argv: list[str]):
         GoalEvaluation(cfg, run_dir),
         ResumableInterrupt.make(ckpt_dir, run_dir, argv),
         FlushMetricsAtCheckpoints(),
+        CriticAtChance(cfg.data.batch_size),
     ]
     callbacks.append(StepProgressBar() if cfg.trainer.progress_bar else ProgressLog(monitor))
     t = cfg.trainer
