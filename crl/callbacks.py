@@ -135,9 +135,11 @@ class CriticAtChance(L.Callback):
     behaviour cloning. Binary accuracy hides it: a critic that calls every pair negative scores 1 - 1/B, the
     highest of any. Methods that log no categorical accuracy (GCBC and the value-weighted baselines) get no line.
 
-    Twice chance separates the cases measured from images on `drawer` (docs/results.md): critics that learn score
-    2.2-4.4/B at their first validation (step 500) and 10-30/B at 9000 steps; a (1024, 4) critic that never left
-    chance scored 1.0-1.3/B throughout."""
+    The line is for runs that reach `trainer.max_steps` (not interrupted ones), since early in training a critic
+    that goes on to learn can sit there too. Measured from images on `drawer` at `preset=cpu` (docs/results.md):
+    at step 500, the (256, 2) critics score 3.5-11/B and the (1024, 4) ones that learn 2.2-2.6/B (one of them
+    1.9/B at step 1000); at step 9000, 15-29/B and 10-13/B; the (1024, 4) critic that never left chance scored
+    0.6-1.3/B throughout."""
 
     KEY = "val/critic/categorical_accuracy"
 
@@ -146,7 +148,7 @@ class CriticAtChance(L.Callback):
 
     def on_train_end(self, trainer, pl_module) -> None:
         value = trainer.callback_metrics.get(self.KEY)
-        if value is None or not trainer.is_global_zero:
+        if value is None or not trainer.is_global_zero or trainer.global_step < trainer.max_steps:
             return
         chance = 1 / (self.batch_size // trainer.world_size)  # each process contrasts within its share of the batch
         if float(value) < 2 * chance:

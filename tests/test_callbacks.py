@@ -8,11 +8,12 @@ import torch
 from crl.callbacks import CriticAtChance
 
 
-def ended(accuracy: float | None, world_size: int = 1, rank_zero: bool = True) -> SimpleNamespace:
-    """A trainer at the end of training whose last validation logged `accuracy` (None: the method logs none)."""
+def ended(accuracy: float | None, world_size: int = 1, rank_zero: bool = True, step: int = 9000) -> SimpleNamespace:
+    """A trainer at the end of a 9000-step training whose last validation logged `accuracy` (None: the method logs
+    none), stopped at `step`."""
     metrics = {} if accuracy is None else {CriticAtChance.KEY: torch.tensor(accuracy)}
     return SimpleNamespace(callback_metrics=metrics, world_size=world_size, is_global_zero=rank_zero,
-                           global_step=9000)
+                           global_step=step, max_steps=9000)
 
 
 @pytest.mark.parametrize(("accuracy", "world_size", "warns"), [
@@ -34,4 +35,9 @@ def test_a_critic_under_twice_chance_gets_one_warning_line(capsys, accuracy, wor
 
 def test_only_the_first_process_warns(capsys):
     CriticAtChance(batch_size=256).on_train_end(ended(0.0039, world_size=2, rank_zero=False), None)
+    assert capsys.readouterr().out == ""
+
+
+def test_an_interrupted_run_gets_no_warning_since_its_critic_may_still_learn(capsys):
+    CriticAtChance(batch_size=256).on_train_end(ended(0.0039, step=1000), None)
     assert capsys.readouterr().out == ""
