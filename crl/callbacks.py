@@ -137,7 +137,7 @@ class CriticAtChance(L.Callback):
 
     The line is for runs that reach `trainer.max_steps` (not interrupted ones), since early in training a critic
     that goes on to learn can sit there too. Measured from images on `drawer` at `preset=cpu` (docs/results.md):
-    at step 500, the (256, 2) critics score 3.5-11/B and the (1024, 4) ones that learn 2.2-2.6/B (one of them
+    at step 500, the (256, 2) critics score 3.5-11/B and the (1024, 4) ones that learn 1.6-2.6/B (one of them
     1.9/B at step 1000); at step 9000, 15-29/B and 10-13/B; the (1024, 4) critic that never left chance scored
     0.6-1.3/B throughout."""
 
