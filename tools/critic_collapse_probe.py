@@ -24,6 +24,7 @@ from crl.algorithms import module_from_checkpoint
 from crl.data.datamodule import gather_batch
 from crl.data.format import open_dataset
 from crl.data.sampling import TransitionSampler
+from crl.losses import contrastive_metrics
 
 
 def effective_rank(x: torch.Tensor) -> float:
@@ -53,15 +54,13 @@ def probe(module, batch: dict[str, torch.Tensor]) -> list[str]:
     obs_features, goal_features = critic.encode(batch["observation"]), critic.encode(batch["goal"])
     phi = critic.phi_from_features(obs_features, batch["action"])[:, 0]
     psi = critic.psi_from_features(goal_features)[:, 0]
-    logits = critic.pairwise_logits(phi[:, None], psi[:, None])[..., 0]  # (B, B), diagonal = positives
-    positives = logits.diagonal()
-    n = len(positives)
-    negatives = (logits.sum() - positives.sum()) / (n * n - n)
-    accuracy = (logits.argmax(1) == torch.arange(n)).float().mean()
+    logits = critic.pairwise_logits(phi[:, None], psi[:, None])  # (B, B, 1), diagonal = positives
+    m = contrastive_metrics(logits)  # the training log's own diagnostics, here of head 0
     return [spread("s features", obs_features), spread("g features", goal_features), spread("phi(s, a)", phi),
             spread("psi(g)", psi),
-            f"  logits: positive mean {positives.mean():.4f}, negative mean {negatives:.4f}, spread along a row "
-            f"{logits.std(1).mean():.3e}; categorical accuracy {accuracy:.3f} (chance {1 / n:.3f})"]
+            f"  logits: positive mean {m['critic/logits_pos']:.4f}, negative mean {m['critic/logits_neg']:.4f}, "
+            f"spread along a row {logits[..., 0].std(1).mean():.3e}; categorical accuracy "
+            f"{m['critic/categorical_accuracy']:.3f} (chance {1 / len(logits):.3f})"]
 
 
 def main() -> None:
