@@ -21,7 +21,7 @@ def test_speed_grids():
 
 @pytest.mark.parametrize("args, message", [
     (["suite=fastest"], "suite: expected one of step, speed, pieces, precision, profile, comparison, ablation, "
-                        "batch_size, repr_dim, init_range, dataset_size, policy_components, got "
+                        "batch_size, repr_dim, init_range, dataset_size, policy_components, bc_coef, got "
                         "'fastest'"),
     (["bench.steps=many"], "bench.steps: expected an integer"),
     (["bench.steps="], "bench.steps: expected bench.steps=<value>"),

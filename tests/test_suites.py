@@ -104,7 +104,8 @@ def test_every_sweep_value_is_a_config_override_of_its_cell():
                               ("repr_dim", "algo.repr_dim", [4, 16, 128, 512]),
                               ("init_range", "algo.critic_final_init", [1e-16, 1e-12, 1e-8, 1e-4]),
                               ("dataset_size", "data.fraction", [0.1, 0.25, 0.5, 1.0]),
-                              ("policy_components", "algo.actor_components", [1, 2, 5, 10])):
+                              ("policy_components", "algo.actor_components", [1, 2, 5, 10]),
+                              ("bc_coef", "algo.bc_coef", [0.0, 0.05, 0.2, 0.5, 1.0])):
         cells = SUITES[name].cells
         assert [c.x for c in cells] == values
         assert [c.overrides for c in cells] == [(f"{key}={v}",) for v in values]
@@ -662,10 +663,12 @@ def test_the_ablations_reference_and_each_sweeps_default_are_the_comparisons_sta
 
     reference = key(plan(SUITES["comparison"], "cpu", 1, tmp_path, tasks=("drawer",), cells=("stable_crl",))[0])
     same = {name: [r.cell.name for r in plan(SUITES[name], "cpu", 1, tmp_path) if key(r) == reference]
-            for name in ("ablation", "batch_size", "repr_dim", "init_range", "dataset_size", "policy_components")}
+            for name in ("ablation", "batch_size", "repr_dim", "init_range", "dataset_size", "policy_components",
+                         "bc_coef")}
     assert same == {"ablation": ["stable_crl", "mlp(256,2)"], "batch_size": ["batch_size=256"],
                     "repr_dim": ["repr_dim=16"], "init_range": ["critic_final_init=1e-12"],
-                    "dataset_size": ["fraction=1.0"], "policy_components": ["actor_components=1"]}
+                    "dataset_size": ["fraction=1.0"], "policy_components": ["actor_components=1"],
+                    "bc_coef": ["bc_coef=0.05"]}
 
 
 def test_a_bitwise_exact_perf_setting_leaves_the_training_key_as_it_was(tmp_path):

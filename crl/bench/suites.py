@@ -72,7 +72,7 @@ def _sweep(key: str, values) -> tuple[Cell, ...]:
 
 
 BATCH, REPR_DIM, INIT, FRACTION = "data.batch_size", "algo.repr_dim", "algo.critic_final_init", "data.fraction"
-COMPONENTS = "algo.actor_components"
+COMPONENTS, BC_COEF = "algo.actor_components", "algo.bc_coef"
 
 
 SUITES = {
@@ -139,6 +139,11 @@ SUITES = {
     "policy_components": Suite(
         "policy_components", ("drawer",), _sweep(COMPONENTS, (1, 2, 5, 10)), "sweep",
         "Gaussians in the policy's mixture (K)", "the policy as a mixture of K Gaussians (not in the paper)"),
+    # Not one of the paper's sweeps either (it fixes lambda at 0.05): lambda of Eq. 5 from the critic alone (0) to
+    # behaviour cloning alone beside a trained critic (1), the direct measure of what the critic's term adds.
+    "bc_coef": Suite(
+        "bc_coef", ("drawer",), _sweep(BC_COEF, (0.0, 0.05, 0.2, 0.5, 1.0)), "sweep",
+        "behaviour-cloning weight lambda (Eq. 5)", "the actor's behaviour-cloning weight lambda (not in the paper)"),
 }
 
 
