@@ -9,7 +9,8 @@
     python -m crl.bench suite=<experiment suite> seeds=3 preset=<cpu|state|paper|smoke> out=<dir> [overrides]
         a grid of training runs, resumable, aggregated into results.csv, results.md and figures:
         comparison (the paper's Fig. 3), ablation (Fig. 2), batch_size, repr_dim, init_range, dataset_size,
-        policy_components (the policy as a mixture of K Gaussians: not in the paper);
+        policy_components (the policy as a mixture of K Gaussians) and bc_coef (the actor's BC weight lambda),
+        neither of them the paper's;
         `tasks=drawer,reach` and `cells=stable_crl,gcbc` restrict a suite to some of its tasks and cells (quote
         a cell named with parentheses for the shell: 'cells=stable_crl,mlp(256,2)'); an out=
         holding the suite's results of another preset or other overrides is refused unless overwrite=true;
