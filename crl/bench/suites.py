@@ -139,8 +139,8 @@ SUITES = {
     "policy_components": Suite(
         "policy_components", ("drawer",), _sweep(COMPONENTS, (1, 2, 5, 10)), "sweep",
         "Gaussians in the policy's mixture (K)", "the policy as a mixture of K Gaussians (not in the paper)"),
-    # Not one of the paper's sweeps either (it fixes lambda at 0.05): lambda of Eq. 5 from the critic alone (0) to
-    # behaviour cloning alone beside a trained critic (1), the direct measure of what the critic's term adds.
+    # Not one of the paper's sweeps either (the authors' code fixes lambda at 0.05): lambda of Eq. 5 from the critic
+    # alone (0) to behaviour cloning alone beside a trained critic (1), the direct measure of what the critic adds.
     "bc_coef": Suite(
         "bc_coef", ("drawer",), _sweep(BC_COEF, (0.0, 0.05, 0.2, 0.5, 1.0)), "sweep",
         "behaviour-cloning weight lambda (Eq. 5)", "the actor's behaviour-cloning weight lambda (not in the paper)"),
