@@ -154,6 +154,31 @@ def test_the_mixture_summary_reads_weights_distances_and_a_reference_in_units_of
         "reference off likeliest": np.hypot(1.5, 0.8) / 0.5, "reference off average": 0.0}, abs=1e-6)
 
 
+def test_component_noise_keeps_the_action_noise_and_sets_the_component_column_by_way():
+    probe = tool("component_choice_probe")
+    stream = np.random.default_rng(7).standard_normal((3, 4))  # the goal's own draws, three steps of 4
+    for way, last in (("fresh", stream[:, -1]), ("sticky", [stream[0, -1]] * 3), ("likeliest", [0.0] * 3)):
+        noise = probe.ComponentNoise(np.random.default_rng(7), way)
+        draws = np.stack([noise.standard_normal(4) for _ in range(3)])
+        np.testing.assert_array_equal(draws[:, :-1], stream[:, :-1])
+        np.testing.assert_array_equal(draws[:, -1], last)
+        assert noise.last == last[-1]
+
+
+def test_component_ranks_are_the_ranks_the_actor_samples_from():
+    from crl.networks import GaussianActor, StateEncoder
+
+    actor = GaussianActor(StateEncoder(3, [8], False, stack=2), 2, 8, 1, False, 1e-3, std=0.5, components=3)
+    # weights 0.2, 0.5, 0.3: sorted 0.5, 0.3, 0.2, cumulative 0.5, 0.8; u = erf(|z| / sqrt 2) = 0, 0.683, 0.954, 0.683
+    params = torch.tensor([[0.0, 0.0, 3.0, 4.0, 0.0, 4.0, np.log(0.2), np.log(0.5), np.log(0.3)]]).repeat(4, 1)
+    z = torch.tensor([0.0, 1.0, 2.0, -1.0])
+    ranks = tool("component_choice_probe").component_ranks(actor.components_of(params)[1], z)
+    assert ranks.tolist() == [0, 1, 2, 1]
+    chosen = actor.act(params, torch.cat([torch.zeros(4, 2), z[:, None]], dim=1))
+    by_rank = torch.tensor([[3.0, 4.0], [0.0, 4.0], [0.0, 0.0]])  # the means, likeliest first
+    torch.testing.assert_close(chosen, by_rank[ranks])
+
+
 # --- each script end to end on one tiny run ---
 
 def test_effective_rank_counts_the_directions_a_batch_varies_along():
@@ -255,7 +280,9 @@ def test_critic_pull_probe_judges_each_actor_under_one_critic(tiny_run, capsys, 
     assert evaluated and all("|target - mu| 0.00" in line for line in evaluated)  # the actor is its own reference
 
 
-def test_mixture_probe_reads_a_mixture_run_against_a_one_gaussian_reference(tiny_run, capsys, monkeypatch):
+@pytest.fixture(scope="module")
+def tiny_mixture(tiny_run):
+    """The same run's GCBC with a mixture of three Gaussians, on its dataset."""
     from crl.train import main
 
     run, data, _ = tiny_run
@@ -266,6 +293,13 @@ def test_mixture_probe_reads_a_mixture_run_against_a_one_gaussian_reference(tiny
                  "eval.batch_envs=2", "eval.videos=0", "eval.random_baseline=false", "trainer.max_steps=10",
                  "trainer.val_every=5", "logger=none", f"run_dir={mixture}", f"data.path={data}"]) == 0
     torch.set_num_threads(threads)
+    return mixture
+
+
+def test_mixture_probe_reads_a_mixture_run_against_a_one_gaussian_reference(tiny_run, tiny_mixture, capsys,
+                                                                            monkeypatch):
+    run, data, _ = tiny_run
+    mixture = tiny_mixture
     capsys.readouterr()  # the training's own lines
     out = run_tool("mixture_probe", [mixture, "--reference", run, "--data", data, "--moved", 0], capsys, monkeypatch)
     lines = out.splitlines()
@@ -280,3 +314,19 @@ def test_mixture_probe_reads_a_mixture_run_against_a_one_gaussian_reference(tiny
         run_tool("mixture_probe", [run, "--data", data], capsys, monkeypatch)
     with pytest.raises(SystemExit, match="--reference needs a one-Gaussian policy"):
         run_tool("mixture_probe", [mixture, "--reference", mixture, "--data", data], capsys, monkeypatch)
+
+
+def test_component_choice_probe_replays_the_evaluation_fresh_and_changes_only_the_component(tiny_run, tiny_mixture,
+                                                                                           capsys, monkeypatch):
+    run, _, _ = tiny_run
+    report = json.loads((tiny_mixture / "eval.json").read_text())
+    capsys.readouterr()
+    out = run_tool("component_choice_probe", [tiny_mixture, "--goals", 2], capsys, monkeypatch)
+    lines = out.splitlines()
+    assert lines[0] == f"{tiny_mixture}: 3 components"
+    fresh = re.fullmatch(r"  fresh (\d\.\d\d) \(.*\); rank changes (\d\.\d\d) of steps", lines[1])
+    assert fresh and fresh.group(1) == f"{report['sampled']['success_rate']:.2f}"
+    assert re.fullmatch(r"  sticky \d\.\d\d \(.*\)", lines[2])
+    assert re.fullmatch(r"  likeliest \d\.\d\d \(.*\)", lines[3])
+    with pytest.raises(SystemExit, match="needs a state-based run with a mixture policy"):
+        run_tool("component_choice_probe", [run], capsys, monkeypatch)

@@ -1,0 +1,132 @@
+"""Closed-loop probe of a mixture policy (`algo.actor_components` > 1): does it fail because it picks a new
+component at every step?
+
+The evaluation samples a mixture's action afresh at each step: a component by its weight (an inverse CDF over the
+weights sorted in decreasing order, at a uniform u from the noise's last column, `GaussianActor.act`), then that
+component's mean plus Gaussian noise. Where the weights spread over distinct behaviours, consecutive steps may then
+follow different ones and the arm dithers between them. The probe replays the run's evaluation
+(`crl.evaluate.replay_evaluation`: its seeds, per-goal noise streams and batches of goals) three ways:
+
+- `fresh`: the evaluation itself (u drawn at every step); it reproduces the run's `eval.json` sampled success;
+- `sticky`: u drawn once per episode, so the episode keeps the same rank of component throughout (the k-th
+  likeliest at every step), the action noise still fresh at each step;
+- `likeliest`: u = 0, the most probable component at every step, with fresh action noise (the evaluation's "mean"
+  action is this without the noise).
+
+It prints success per way, open and close goals apart, and the share of steps whose component rank differs from the
+step before (`fresh` alone; 0 for the other two by construction). If `sticky` or `likeliest` succeed where `fresh`
+fails, switching between behaviours is the failure. Used in docs/dataset-size.md:
+
+    python tools/component_choice_probe.py runs/mix-a runs/mix-b
+"""
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from crl.config import from_container
+from crl.evaluate import num_eval_goals, replay_evaluation
+from crl.policy import load_policy
+
+
+class ComponentNoise:
+    """A goal's noise stream (`crl.evaluate.goal_rng`) whose draws keep the Gaussian action noise and set the last
+    column, the one that picks a mixture's component, by `way`. It draws as many numbers from the goal's stream as
+    the evaluation does, so the action noise is the evaluation's own, step for step."""
+
+    def __init__(self, rng: np.random.Generator, way: str):
+        self.rng, self.way, self.first, self.last = rng, way, None, None
+
+    def standard_normal(self, size: int) -> np.ndarray:
+        draw = self.rng.standard_normal(size)
+        if self.first is None:
+            self.first = draw[-1]
+        if self.way == "sticky":
+            draw[-1] = self.first
+        elif self.way == "likeliest":
+            draw[-1] = 0.0
+        self.last = draw[-1]
+        return draw
+
+
+class ComponentChoice:
+    """The policy, with each goal's noise stream wrapped by `ComponentNoise`; counts how often the chosen
+    component's rank changes from one step to the next."""
+
+    observation = "state"
+
+    def __init__(self, policy, way: str):
+        self.policy, self.way = policy, way
+        self.noise: dict[int, tuple[np.random.Generator, ComponentNoise]] = {}
+        self.rank: dict[int, int] = {}
+        self.changes = self.steps = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.noise.clear()  # holding the generators keeps their ids unique while they are in use
+        self.rank.clear()
+        self.policy.reset(seed)
+
+    def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list) -> np.ndarray:
+        for rng in rngs:
+            self.noise.setdefault(id(rng), (rng, ComponentNoise(rng, self.way)))
+        wrapped = [self.noise[id(rng)][1] for rng in rngs]
+        actions = self.policy.select_action(obs, goal, rngs=wrapped)
+        ranks = self.ranks(obs, goal, np.array([noise.last for noise in wrapped]))
+        for rng, rank in zip(rngs, ranks, strict=True):
+            if id(rng) in self.rank:
+                self.steps += 1
+                self.changes += rank != self.rank[id(rng)]
+            self.rank[id(rng)] = rank
+        return actions
+
+    @torch.no_grad()
+    def ranks(self, obs: np.ndarray, goal: np.ndarray, z: np.ndarray) -> list[int]:
+        actor = self.policy.head.actor
+        params = actor(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(goal, dtype=torch.float32))
+        return component_ranks(actor.components_of(params)[1], torch.as_tensor(z, dtype=torch.float32)).tolist()
+
+
+def component_ranks(log_weights: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """The rank (0: the likeliest) of the component that noise column z (N,) picks from weights (N, K), as
+    `GaussianActor.act` picks it: the first whose cumulative weight, sorted in decreasing order, exceeds
+    u = erf(|z| / sqrt 2)."""
+    below = torch.cumsum(log_weights.exp().sort(dim=-1, descending=True).values, dim=-1)[:, :-1]
+    return (below <= torch.erf(z.abs() / 2**0.5)[:, None]).sum(-1)
+
+
+def describe(label: str, success: list[bool], groups: dict[str, np.ndarray]) -> str:
+    row = np.array(success)
+    by_group = ", ".join(f"{name} {row[idx].mean():.2f}" for name, idx in groups.items())
+    return f"{label} {row.mean():.2f} ({by_group})"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", help="run folders of state-based trainings with a mixture policy")
+    parser.add_argument("--ways", nargs="+", default=["fresh", "sticky", "likeliest"],
+                        choices=["fresh", "sticky", "likeliest"])
+    parser.add_argument("--goals", type=int, default=None, help="default: as many as the run's evaluation")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    for run in args.runs:
+        policy = load_policy(f"{run}/checkpoints/last.ckpt", sample=True)
+        cfg = from_container(policy.config)
+        components = cfg.algo.actor_components
+        if cfg.task.obs.value != "state" or components < 2:
+            raise SystemExit(f"{run}: needs a state-based run with a mixture policy (task.obs {cfg.task.obs.value!r}, "
+                             f"algo.actor_components {components})")
+        goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
+        with open(f"{run}/eval.json") as f:
+            groups = {name: np.array([i for i in idx if i < len(goals)], int)
+                      for name, idx in json.load(f)["groups"].items()}
+        print(f"{run}: {components} components", flush=True)
+        for way in args.ways:
+            probe = ComponentChoice(policy, way)
+            result = replay_evaluation(probe, cfg.task, cfg.eval, goals)
+            changes = f"; rank changes {probe.changes / max(probe.steps, 1):.2f} of steps" if way == "fresh" else ""
+            print("  " + describe(way, result.success, groups) + changes, flush=True)
+
+
+if __name__ == "__main__":
+    main()
