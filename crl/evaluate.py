@@ -233,6 +233,20 @@ def replay_evaluation(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, g
     return _in_goal_order(sorted(wanted), kept, parts)
 
 
+def recorded_goal_groups(run_dir: str | Path, goals: list[int]) -> dict[str, np.ndarray]:
+    """The goal groups (`drawer`: open and close goals) a run's `eval.json` records, restricted to `goals`: how a
+    probe that replays the run's evaluation on goals 0 to n - 1 splits its success (goal k is its k-th outcome)."""
+    with open(Path(run_dir) / "eval.json") as f:
+        return {name: np.array([k for k in ks if k in set(goals)], int) for name, ks in json.load(f)["groups"].items()}
+
+
+def success_by_group(label: str, success: list[bool], groups: dict[str, np.ndarray]) -> str:
+    """One line: `label`, the success rate over all goals, and over each group's goals (indices into `success`)."""
+    row = np.array(success)
+    by_group = ", ".join(f"{name} {row[ks].mean():.2f}" for name, ks in groups.items())
+    return f"{label} {row.mean():.2f} ({by_group})"
+
+
 def num_eval_goals(task_cfg: DictConfig, eval_cfg: DictConfig) -> int:
     return min(eval_cfg.num_goals or task_cfg.num_eval_goals, task_cfg.num_eval_goals)
 

@@ -1,5 +1,7 @@
 """Evaluation rollouts: several environments in lockstep, each goal judged at its own final step."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -161,3 +163,12 @@ def test_a_replayed_evaluation_steps_the_goals_in_the_evaluations_own_batches(wo
         replay.final_distance[1], replay.final_distance[5]]  # in goal order
     with pytest.raises(ValueError, match=r"goals \[7\]: the evaluation has goals 0 to 6"):
         replay_evaluation(BatchSized(), cfg.task, cfg.eval, [7])
+
+
+def test_a_probes_success_line_splits_the_replay_by_the_groups_its_run_recorded(tmp_path):
+    from crl.evaluate import recorded_goal_groups, success_by_group
+
+    (tmp_path / "eval.json").write_text(json.dumps({"groups": {"open": [0, 2, 3], "close": [1, 4]}}))
+    groups = recorded_goal_groups(tmp_path, [0, 1, 2, 3])  # goal 4 not replayed
+    assert {name: ks.tolist() for name, ks in groups.items()} == {"open": [0, 2, 3], "close": [1]}
+    assert success_by_group("fresh", [True, False, True, False], groups) == "fresh 0.50 (open 0.67, close 0.00)"

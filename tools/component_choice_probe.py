@@ -20,13 +20,12 @@ fails, switching between behaviours is the failure. Used in docs/dataset-size.md
     python tools/component_choice_probe.py runs/mix-a runs/mix-b
 """
 import argparse
-import json
 
 import numpy as np
 import torch
 
 from crl.config import from_container
-from crl.evaluate import num_eval_goals, replay_evaluation
+from crl.evaluate import num_eval_goals, recorded_goal_groups, replay_evaluation, success_by_group
 from crl.policy import load_policy
 
 
@@ -95,12 +94,6 @@ def component_ranks(log_weights: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     return (below <= torch.erf(z.abs() / 2**0.5)[:, None]).sum(-1)
 
 
-def describe(label: str, success: list[bool], groups: dict[str, np.ndarray]) -> str:
-    row = np.array(success)
-    by_group = ", ".join(f"{name} {row[idx].mean():.2f}" for name, idx in groups.items())
-    return f"{label} {row.mean():.2f} ({by_group})"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders of state-based trainings with a mixture policy")
@@ -117,15 +110,13 @@ def main() -> None:
             raise SystemExit(f"{run}: needs a state-based run with a mixture policy (task.obs {cfg.task.obs.value!r}, "
                              f"algo.actor_components {components})")
         goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
-        with open(f"{run}/eval.json") as f:
-            groups = {name: np.array([i for i in idx if i < len(goals)], int)
-                      for name, idx in json.load(f)["groups"].items()}
+        groups = recorded_goal_groups(run, goals)
         print(f"{run}: {components} components", flush=True)
         for way in args.ways:
             probe = ComponentChoice(policy, way)
             result = replay_evaluation(probe, cfg.task, cfg.eval, goals)
             changes = f"; rank changes {probe.changes / max(probe.steps, 1):.2f} of steps" if way == "fresh" else ""
-            print("  " + describe(way, result.success, groups) + changes, flush=True)
+            print("  " + success_by_group(way, result.success, groups) + changes, flush=True)
 
 
 if __name__ == "__main__":

@@ -12,13 +12,12 @@ runs must evaluate the same task and goals. Used for the paper-sized-dataset dia
     python tools/handover_probe.py runs/good runs/bad --steps 0 10 40
 """
 import argparse
-import json
 
 import numpy as np
 from omegaconf import OmegaConf
 
 from crl.config import from_container
-from crl.evaluate import num_eval_goals, replay_evaluation
+from crl.evaluate import num_eval_goals, recorded_goal_groups, replay_evaluation, success_by_group
 from crl.policy import load_policy
 
 
@@ -43,12 +42,6 @@ class HandOver:
         return policy.select_action(obs, goal, rngs=rngs)
 
 
-def describe(label: str, success: list[bool], groups: dict[str, np.ndarray]) -> str:
-    row = np.array(success)
-    by_group = ", ".join(f"{name} {row[idx].mean():.2f}" for name, idx in groups.items())
-    return f"{label} {row.mean():.2f} ({by_group})"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("a", help="run folder of policy A (usually the one that succeeds)")
@@ -62,19 +55,17 @@ def main() -> None:
         raise SystemExit(f"{args.a} and {args.b}: the two runs evaluate different tasks or goals (task.name, "
                          "eval.seed, task.options must match)")
     goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
-    with open(f"{args.a}/eval.json") as f:
-        groups = {name: np.array([i for i in idx if i < len(goals)], int)
-                  for name, idx in json.load(f)["groups"].items()}
+    groups = recorded_goal_groups(args.a, goals)
     for k in args.steps:
         for label, first, then in (("A then B", a, b), ("B then A", b, a)):
             final = replay_evaluation(HandOver(first, then, k), cfg.task, cfg.eval, goals).success
             if not k:  # the second policy throughout
-                print(describe(f"{label[-1]} alone: final", final, groups), flush=True)
+                print(success_by_group(f"{label[-1]} alone: final", final, groups), flush=True)
                 continue
             cut = OmegaConf.merge(cfg.task, {"horizon": k})  # the first policy alone, cut at the hand-over
             reached = replay_evaluation(first, cut, cfg.eval, goals).success
-            print(describe(f"k={k} {label}: final", final, groups) + "; "
-                  + describe(f"{label[0]} alone by step {k}", reached, groups), flush=True)
+            print(success_by_group(f"k={k} {label}: final", final, groups) + "; "
+                  + success_by_group(f"{label[0]} alone by step {k}", reached, groups), flush=True)
 
 
 if __name__ == "__main__":
