@@ -237,7 +237,9 @@ def recorded_goal_groups(run_dir: str | Path, goals: list[int]) -> dict[str, np.
     """The goal groups (`drawer`: open and close goals) a run's `eval.json` records, restricted to `goals`: how a
     probe that replays the run's evaluation on goals 0 to n - 1 splits its success (goal k is its k-th outcome)."""
     with open(Path(run_dir) / "eval.json") as f:
-        return {name: np.array([k for k in ks if k in set(goals)], int) for name, ks in json.load(f)["groups"].items()}
+        recorded = json.load(f)["groups"]
+    replayed = set(goals)
+    return {name: np.array([k for k in ks if k in replayed], int) for name, ks in recorded.items()}
 
 
 def success_by_group(label: str, success: list[bool], groups: dict[str, np.ndarray]) -> str:
