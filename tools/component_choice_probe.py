@@ -57,33 +57,32 @@ class ComponentChoice:
 
     def __init__(self, policy, way: str):
         self.policy, self.way = policy, way
-        self.noise: dict[int, tuple[np.random.Generator, ComponentNoise]] = {}
+        self.noise: dict[int, ComponentNoise] = {}  # by the goal stream's id; each keeps its stream, so ids stay unique
         self.rank: dict[int, int] = {}
         self.changes = self.steps = 0
 
     def reset(self, seed: int | None = None) -> None:
-        self.noise.clear()  # holding the generators keeps their ids unique while they are in use
+        self.noise.clear()
         self.rank.clear()
         self.policy.reset(seed)
 
     def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list) -> np.ndarray:
-        for rng in rngs:
-            self.noise.setdefault(id(rng), (rng, ComponentNoise(rng, self.way)))
-        wrapped = [self.noise[id(rng)][1] for rng in rngs]
-        actions = self.policy.select_action(obs, goal, rngs=wrapped)
-        ranks = self.ranks(obs, goal, np.array([noise.last for noise in wrapped]))
+        wrapped = [self.noise.setdefault(id(rng), ComponentNoise(rng, self.way)) for rng in rngs]
+        actor = self.policy.head.actor
+        params = []  # the actor's output for this step, as the policy computed it (no second forward pass)
+        handle = actor.register_forward_hook(lambda module, inputs, output: params.append(output))
+        try:
+            actions = self.policy.select_action(obs, goal, rngs=wrapped)
+        finally:
+            handle.remove()
+        z = torch.tensor([noise.last for noise in wrapped], dtype=torch.float32)
+        ranks = component_ranks(actor.components_of(params[0])[1], z).tolist()
         for rng, rank in zip(rngs, ranks, strict=True):
             if id(rng) in self.rank:
                 self.steps += 1
                 self.changes += rank != self.rank[id(rng)]
             self.rank[id(rng)] = rank
         return actions
-
-    @torch.no_grad()
-    def ranks(self, obs: np.ndarray, goal: np.ndarray, z: np.ndarray) -> list[int]:
-        actor = self.policy.head.actor
-        params = actor(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(goal, dtype=torch.float32))
-        return component_ranks(actor.components_of(params)[1], torch.as_tensor(z, dtype=torch.float32)).tolist()
 
 
 def component_ranks(log_weights: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
