@@ -3,6 +3,7 @@ on one tiny state-based `drawer` run, so that a change to the package they read 
 
 import importlib.util
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -163,6 +164,28 @@ def test_component_noise_keeps_the_action_noise_and_sets_the_component_column_by
         np.testing.assert_array_equal(draws[:, :-1], stream[:, :-1])
         np.testing.assert_array_equal(draws[:, -1], last)
         assert noise.last == last[-1]
+
+
+def test_nucleus_column_scales_the_component_quantile_into_the_likeliest_share():
+    probe = tool("component_choice_probe")
+    u = lambda z: math.erf(abs(z) / math.sqrt(2))  # noqa: E731  the quantile GaussianActor.act reads from z
+    for z in (-2.0, -0.3, 0.0, 0.7, 1.5):
+        assert u(probe.nucleus_column(z, 0.6)) == pytest.approx(0.6 * u(z))
+        assert math.copysign(1, probe.nucleus_column(z, 0.6)) == math.copysign(1, z)
+        assert probe.nucleus_column(z, 1.0) == pytest.approx(z)
+    # weights 0.5, 0.3, 0.2 (cumulative 0.5, 0.8): within the likeliest 0.8 the last is never taken, within 0.5 only
+    # the first, and the first two keep their odds (0.5 : 0.3) over every quantile
+    z = torch.tensor(np.random.default_rng(0).standard_normal(4000), dtype=torch.float64)
+    log_weights = torch.tensor([[np.log(0.2), np.log(0.5), np.log(0.3)]]).repeat(len(z), 1)
+    for mass, shares in ((1.0, [0.5, 0.3, 0.2]), (0.8, [0.625, 0.375, 0.0]), (0.5, [1.0, 0.0, 0.0])):
+        truncated = torch.tensor([probe.nucleus_column(float(v), mass) for v in z])
+        ranks = probe.component_ranks(log_weights, truncated)
+        np.testing.assert_allclose(torch.bincount(ranks, minlength=3).double() / len(z), shares, atol=0.025)
+    noise = probe.ComponentNoise(np.random.default_rng(7), "nucleus", 0.8)
+    stream = np.random.default_rng(7).standard_normal((2, 4))
+    draws = np.stack([noise.standard_normal(4) for _ in range(2)])
+    np.testing.assert_array_equal(draws[:, :-1], stream[:, :-1])
+    np.testing.assert_allclose(draws[:, -1], [probe.nucleus_column(v, 0.8) for v in stream[:, -1]])
 
 
 def test_component_ranks_are_the_ranks_the_actor_samples_from():
@@ -328,5 +351,9 @@ def test_component_choice_probe_replays_the_evaluation_fresh_and_changes_only_th
     assert fresh and fresh.group(1) == f"{report['sampled']['success_rate']:.2f}"
     assert re.fullmatch(r"  sticky \d\.\d\d \(.*\)", lines[2])
     assert re.fullmatch(r"  likeliest \d\.\d\d \(.*\)", lines[3])
+    out = run_tool("component_choice_probe", [tiny_mixture, "--goals", 2, "--ways", "fresh", "--nucleus", 1, 0.5],
+                   capsys, monkeypatch).splitlines()
+    assert out[2] == lines[1].replace("fresh", "nucleus 1")  # the whole weight: the evaluation itself
+    assert re.fullmatch(r"  nucleus 0.5 \d\.\d\d \(.*\); rank changes \d\.\d\d of steps", out[3])
     with pytest.raises(SystemExit, match="needs a state-based run with a mixture policy"):
         run_tool("component_choice_probe", [run], capsys, monkeypatch)

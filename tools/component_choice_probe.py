@@ -11,18 +11,24 @@ follow different ones and the arm dithers between them. The probe replays the ru
 - `sticky`: u drawn once per episode, so the episode keeps the same rank of component throughout (the k-th
   likeliest at every step), the action noise still fresh at each step;
 - `likeliest`: u = 0, the most probable component at every step, with fresh action noise (the evaluation's "mean"
-  action is this without the noise).
+  action is this without the noise);
+- `nucleus P` (`--nucleus P ...`): u drawn at every step but scaled into [0, P), so the component is sampled from
+  the likeliest components that hold a share P of the weight, renormalised (top-p sampling); the others, each
+  rare but drawn on some steps of every episode, are never taken.
 
 It prints success per way, open and close goals apart, and the share of steps whose component rank differs from the
-step before (`fresh` alone; 0 for the other two by construction). If `sticky` or `likeliest` succeed where `fresh`
-fails, switching between behaviours is the failure. Used in docs/dataset-size.md:
+step before (`fresh` and `nucleus`; 0 for `sticky` and `likeliest` by construction). If `sticky` or `likeliest`
+succeed where `fresh` fails, switching between behaviours is the failure; if `nucleus` succeeds where `fresh`
+fails, the rare components are. Used in docs/dataset-size.md:
 
-    python tools/component_choice_probe.py runs/mix-a runs/mix-b
+    python tools/component_choice_probe.py runs/mix-a runs/mix-b [--nucleus 0.5 0.8 0.95]
 """
 import argparse
+import math
 
 import numpy as np
 import torch
+from scipy.special import erfinv
 
 from crl.config import from_container
 from crl.evaluate import num_eval_goals, recorded_goal_groups, replay_evaluation, success_by_group
@@ -34,8 +40,8 @@ class ComponentNoise:
     column, the one that picks a mixture's component, by `way`. It draws as many numbers from the goal's stream as
     the evaluation does, so the action noise is the evaluation's own, step for step."""
 
-    def __init__(self, rng: np.random.Generator, way: str):
-        self.rng, self.way, self.first, self.last = rng, way, None, None
+    def __init__(self, rng: np.random.Generator, way: str, mass: float = 1.0):
+        self.rng, self.way, self.mass, self.first, self.last = rng, way, mass, None, None
 
     def standard_normal(self, size: int) -> np.ndarray:
         draw = self.rng.standard_normal(size)
@@ -45,6 +51,8 @@ class ComponentNoise:
             draw[-1] = self.first
         elif self.way == "likeliest":
             draw[-1] = 0.0
+        elif self.way == "nucleus":
+            draw[-1] = nucleus_column(draw[-1], self.mass)
         self.last = draw[-1]
         return draw
 
@@ -55,8 +63,8 @@ class ComponentChoice:
 
     observation = "state"
 
-    def __init__(self, policy, way: str):
-        self.policy, self.way = policy, way
+    def __init__(self, policy, way: str, mass: float = 1.0):
+        self.policy, self.way, self.mass = policy, way, mass
         self.noise: dict[int, ComponentNoise] = {}  # by the goal stream's id; each keeps its stream, so ids stay unique
         self.rank: dict[int, int] = {}
         self.changes = self.steps = 0
@@ -67,7 +75,7 @@ class ComponentChoice:
         self.policy.reset(seed)
 
     def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list) -> np.ndarray:
-        wrapped = [self.noise.setdefault(id(rng), ComponentNoise(rng, self.way)) for rng in rngs]
+        wrapped = [self.noise.setdefault(id(rng), ComponentNoise(rng, self.way, self.mass)) for rng in rngs]
         actor = self.policy.head.actor
         params = []  # the actor's output for this step, as the policy computed it (no second forward pass)
         handle = actor.register_forward_hook(lambda module, inputs, output: params.append(output))
@@ -85,6 +93,12 @@ class ComponentChoice:
         return actions
 
 
+def nucleus_column(z: float, mass: float) -> float:
+    """The noise column whose u = erf(|z'| / sqrt 2) is `mass` times z's: the same quantile of the component choice,
+    taken within the likeliest share `mass` of the weights (the sign, which the choice ignores, kept)."""
+    return math.copysign(math.sqrt(2) * float(erfinv(mass * math.erf(abs(z) / math.sqrt(2)))), z)
+
+
 def component_ranks(log_weights: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     """The rank (0: the likeliest) of the component that noise column z (N,) picks from weights (N, K), as
     `GaussianActor.act` picks it: the first whose cumulative weight, sorted in decreasing order, exceeds
@@ -98,8 +112,13 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", help="run folders of state-based trainings with a mixture policy")
     parser.add_argument("--ways", nargs="+", default=["fresh", "sticky", "likeliest"],
                         choices=["fresh", "sticky", "likeliest"])
+    parser.add_argument("--nucleus", nargs="*", type=float, default=[], metavar="P",
+                        help="also replay with the component drawn from the likeliest share P of the weights")
     parser.add_argument("--goals", type=int, default=None, help="default: as many as the run's evaluation")
     args = parser.parse_args()
+    if any(not 0 < mass <= 1 for mass in args.nucleus):
+        parser.error(f"--nucleus: each share must be in (0, 1], got {args.nucleus}")
+    ways = [(way, 1.0, way) for way in args.ways] + [("nucleus", mass, f"nucleus {mass:g}") for mass in args.nucleus]
     torch.set_num_threads(1)
     for run in args.runs:
         policy = load_policy(f"{run}/checkpoints/last.ckpt", sample=True)
@@ -111,11 +130,12 @@ def main() -> None:
         goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
         groups = recorded_goal_groups(run, goals)
         print(f"{run}: {components} components", flush=True)
-        for way in args.ways:
-            probe = ComponentChoice(policy, way)
+        for way, mass, label in ways:
+            probe = ComponentChoice(policy, way, mass)
             result = replay_evaluation(probe, cfg.task, cfg.eval, goals)
-            changes = f"; rank changes {probe.changes / max(probe.steps, 1):.2f} of steps" if way == "fresh" else ""
-            print("  " + success_by_group(way, result.success, groups) + changes, flush=True)
+            changes = (f"; rank changes {probe.changes / max(probe.steps, 1):.2f} of steps"
+                       if way in ("fresh", "nucleus") else "")
+            print("  " + success_by_group(label, result.success, groups) + changes, flush=True)
 
 
 if __name__ == "__main__":
