@@ -188,6 +188,32 @@ def test_nucleus_column_scales_the_component_quantile_into_the_likeliest_share()
     np.testing.assert_allclose(draws[:, -1], [probe.nucleus_column(v, 0.8) for v in stream[:, -1]])
 
 
+def test_temperature_softens_the_weights_the_policy_acts_on_and_leaves_the_means():
+    from types import SimpleNamespace
+
+    from crl.networks import GaussianActor, StateEncoder
+
+    probe = tool("component_choice_probe")
+    actor = GaussianActor(StateEncoder(3, [8], False, stack=2), 2, 8, 1, False, 1e-3, std=1e-3, components=3)
+    last = [m for m in actor.mean_head.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():  # a constant output: means (0, 0), (1, 0), (2, 0); weights 0.8, 0.15, 0.05
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, 0.0, 1.0, 0.0, 2.0, 0.0, *np.log([0.8, 0.15, 0.05])]))
+
+    def select_action(obs, goal, rngs):
+        noise = torch.tensor(np.stack([rng.standard_normal(actor.noise_dim) for rng in rngs]), dtype=torch.float32)
+        with torch.no_grad():
+            return actor.act(actor(torch.as_tensor(obs), torch.as_tensor(goal)), noise).numpy()
+
+    policy = SimpleNamespace(head=SimpleNamespace(actor=actor), select_action=select_action, reset=lambda seed: None)
+    obs = np.zeros((1000, 3), np.float32)
+    for temperature, shares in ((1.0, [0.8, 0.15, 0.05]), (float("inf"), [1 / 3] * 3), (0.5, [0.96, 0.034, 0.004])):
+        choice = probe.ComponentChoice(policy, "fresh", temperature=temperature)
+        rngs = [np.random.default_rng(i) for i in range(1000)]
+        picked = np.rint(choice.select_action(obs, obs, rngs)[:, 0]).astype(int)  # std 1e-3: the mean's x, k
+        np.testing.assert_allclose(np.bincount(picked, minlength=3) / 1000, shares, atol=0.04)
+
+
 def test_component_ranks_are_the_ranks_the_actor_samples_from():
     from crl.networks import GaussianActor, StateEncoder
 
@@ -351,9 +377,11 @@ def test_component_choice_probe_replays_the_evaluation_fresh_and_changes_only_th
     assert fresh and fresh.group(1) == f"{report['sampled']['success_rate']:.2f}"
     assert re.fullmatch(r"  sticky \d\.\d\d \(.*\)", lines[2])
     assert re.fullmatch(r"  likeliest \d\.\d\d \(.*\)", lines[3])
-    out = run_tool("component_choice_probe", [tiny_mixture, "--goals", 2, "--ways", "fresh", "--nucleus", 1, 0.5],
-                   capsys, monkeypatch).splitlines()
+    out = run_tool("component_choice_probe", [tiny_mixture, "--goals", 2, "--ways", "fresh", "--nucleus", 1, 0.5,
+                                              "--temperature", 1, "inf"], capsys, monkeypatch).splitlines()
     assert out[2] == lines[1].replace("fresh", "nucleus 1")  # the whole weight: the evaluation itself
+    assert out[4] == lines[1].replace("fresh", "temperature 1")  # the weights as learnt: the evaluation too
+    assert re.fullmatch(r"  temperature inf \d\.\d\d \(.*\); rank changes \d\.\d\d of steps", out[5])
     assert re.fullmatch(r"  nucleus 0.5 \d\.\d\d \(.*\); rank changes \d\.\d\d of steps", out[3])
     with pytest.raises(SystemExit, match="needs a state-based run with a mixture policy"):
         run_tool("component_choice_probe", [run], capsys, monkeypatch)

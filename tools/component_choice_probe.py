@@ -14,14 +14,17 @@ follow different ones and the arm dithers between them. The probe replays the ru
   action is this without the noise);
 - `nucleus P` (`--nucleus P ...`): u drawn at every step but scaled into [0, P), so the component is sampled from
   the likeliest components that hold a share P of the weight, renormalised (top-p sampling); the others, each
-  rare but drawn on some steps of every episode, are never taken.
+  rare but drawn on some steps of every episode, are never taken;
+- `temperature T` (`--temperature T ...`): u drawn at every step from the weights softened to w^(1/T), renormalised
+  (T > 1 flatter, `inf` uniform over the components; T < 1 sharper, toward `likeliest`), the means unchanged.
 
 It prints success per way, open and close goals apart, and the share of steps whose component rank differs from the
 step before (`fresh` and `nucleus`; 0 for `sticky` and `likeliest` by construction). If `sticky` or `likeliest`
 succeed where `fresh` fails, switching between behaviours is the failure; if `nucleus` succeeds where `fresh`
-fails, the rare components are. Used in docs/dataset-size.md:
+fails, the rare components are; if a flatter `temperature` does, the learnt weights are. Used in
+docs/dataset-size.md:
 
-    python tools/component_choice_probe.py runs/mix-a runs/mix-b [--nucleus 0.5 0.8 0.95]
+    python tools/component_choice_probe.py runs/mix-a runs/mix-b [--nucleus 0.5 0.8 0.95] [--temperature 2 inf]
 """
 import argparse
 import math
@@ -58,13 +61,13 @@ class ComponentNoise:
 
 
 class ComponentChoice:
-    """The policy, with each goal's noise stream wrapped by `ComponentNoise`; counts how often the chosen
-    component's rank changes from one step to the next."""
+    """The policy, with each goal's noise stream wrapped by `ComponentNoise` and its mixture's weight logits divided
+    by `temperature`; counts how often the chosen component's rank changes from one step to the next."""
 
     observation = "state"
 
-    def __init__(self, policy, way: str, mass: float = 1.0):
-        self.policy, self.way, self.mass = policy, way, mass
+    def __init__(self, policy, way: str, mass: float = 1.0, temperature: float = 1.0):
+        self.policy, self.way, self.mass, self.temperature = policy, way, mass, temperature
         self.noise: dict[int, ComponentNoise] = {}  # by the goal stream's id; each keeps its stream, so ids stay unique
         self.rank: dict[int, int] = {}
         self.changes = self.steps = 0
@@ -77,8 +80,16 @@ class ComponentChoice:
     def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list) -> np.ndarray:
         wrapped = [self.noise.setdefault(id(rng), ComponentNoise(rng, self.way, self.mass)) for rng in rngs]
         actor = self.policy.head.actor
-        params = []  # the actor's output for this step, as the policy computed it (no second forward pass)
-        handle = actor.register_forward_hook(lambda module, inputs, output: params.append(output))
+        params = []  # the actor's output for this step, as the policy acts on it (no second forward pass)
+
+        def soften(module, inputs, output):
+            if self.temperature != 1.0:
+                output = output.clone()
+                output[:, -actor.components:] /= self.temperature  # the weight logits; the means come first
+            params.append(output)
+            return output
+
+        handle = actor.register_forward_hook(soften)
         try:
             actions = self.policy.select_action(obs, goal, rngs=wrapped)
         finally:
@@ -114,11 +125,17 @@ def main() -> None:
                         choices=["fresh", "sticky", "likeliest"])
     parser.add_argument("--nucleus", nargs="*", type=float, default=[], metavar="P",
                         help="also replay with the component drawn from the likeliest share P of the weights")
+    parser.add_argument("--temperature", nargs="*", type=float, default=[], metavar="T",
+                        help="also replay with the weights softened to w^(1/T) (inf: uniform)")
     parser.add_argument("--goals", type=int, default=None, help="default: as many as the run's evaluation")
     args = parser.parse_args()
     if any(not 0 < mass <= 1 for mass in args.nucleus):
         parser.error(f"--nucleus: each share must be in (0, 1], got {args.nucleus}")
-    ways = [(way, 1.0, way) for way in args.ways] + [("nucleus", mass, f"nucleus {mass:g}") for mass in args.nucleus]
+    if any(not t > 0 for t in args.temperature):
+        parser.error(f"--temperature: each must be positive (inf: uniform), got {args.temperature}")
+    ways = ([(way, 1.0, 1.0, way) for way in args.ways]
+            + [("nucleus", mass, 1.0, f"nucleus {mass:g}") for mass in args.nucleus]
+            + [("fresh", 1.0, t, f"temperature {t:g}") for t in args.temperature])
     torch.set_num_threads(1)
     for run in args.runs:
         policy = load_policy(f"{run}/checkpoints/last.ckpt", sample=True)
@@ -130,8 +147,8 @@ def main() -> None:
         goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
         groups = recorded_goal_groups(run, goals)
         print(f"{run}: {components} components", flush=True)
-        for way, mass, label in ways:
-            probe = ComponentChoice(policy, way, mass)
+        for way, mass, temperature, label in ways:
+            probe = ComponentChoice(policy, way, mass, temperature)
             result = replay_evaluation(probe, cfg.task, cfg.eval, goals)
             changes = (f"; rank changes {probe.changes / max(probe.steps, 1):.2f} of steps"
                        if way in ("fresh", "nucleus") else "")
