@@ -382,6 +382,10 @@ def test_component_choice_probe_replays_the_evaluation_fresh_and_changes_only_th
     assert out[2] == lines[1].replace("fresh", "nucleus 1")  # the whole weight: the evaluation itself
     assert out[4] == lines[1].replace("fresh", "temperature 1")  # the weights as learnt: the evaluation too
     assert re.fullmatch(r"  temperature inf \d\.\d\d \(.*\); rank changes \d\.\d\d of steps", out[5])
+    other = run_tool("component_choice_probe", [tiny_mixture, "--goals", 2, "--ways", "fresh", "--eval-seed", 7],
+                     capsys, monkeypatch).splitlines()
+    assert other[0] == f"{tiny_mixture}: 3 components, goals of eval_seed 7"
+    assert re.fullmatch(r"  fresh \d\.\d\d \((open|close) .*\); rank changes \d\.\d\d of steps", other[1])
     assert re.fullmatch(r"  nucleus 0.5 \d\.\d\d \(.*\); rank changes \d\.\d\d of steps", out[3])
     with pytest.raises(SystemExit, match="needs a state-based run with a mixture policy"):
         run_tool("component_choice_probe", [run], capsys, monkeypatch)

@@ -25,6 +25,9 @@ fails, the rare components are; if a flatter `temperature` does, the learnt weig
 docs/dataset-size.md:
 
     python tools/component_choice_probe.py runs/mix-a runs/mix-b [--nucleus 0.5 0.8 0.95] [--temperature 2 inf]
+
+`--eval-seed S` rolls the ways out on another fixed goal set (`task.options.eval_seed=S`), not the run's
+`eval.json`'s: for checking on other goals what the run's own goals showed.
 """
 import argparse
 import math
@@ -34,7 +37,14 @@ import torch
 from scipy.special import erfinv
 
 from crl.config import from_container
-from crl.evaluate import num_eval_goals, recorded_goal_groups, replay_evaluation, success_by_group
+from crl.evaluate import (
+    goal_groups,
+    make_eval_envs,
+    num_eval_goals,
+    recorded_goal_groups,
+    replay_evaluation,
+    success_by_group,
+)
 from crl.policy import load_policy
 
 
@@ -128,6 +138,8 @@ def main() -> None:
     parser.add_argument("--temperature", nargs="*", type=float, default=[], metavar="T",
                         help="also replay with the weights softened to w^(1/T) (inf: uniform)")
     parser.add_argument("--goals", type=int, default=None, help="default: as many as the run's evaluation")
+    parser.add_argument("--eval-seed", type=int, default=None,
+                        help="another goal set (task.options.eval_seed); default: the run's own evaluation goals")
     args = parser.parse_args()
     if any(not 0 < mass <= 1 for mass in args.nucleus):
         parser.error(f"--nucleus: each share must be in (0, 1], got {args.nucleus}")
@@ -145,8 +157,16 @@ def main() -> None:
             raise SystemExit(f"{run}: needs a state-based run with a mixture policy (task.obs {cfg.task.obs.value!r}, "
                              f"algo.actor_components {components})")
         goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
-        groups = recorded_goal_groups(run, goals)
-        print(f"{run}: {components} components", flush=True)
+        if args.eval_seed is None:
+            groups = recorded_goal_groups(run, goals)
+        else:
+            cfg.task.options["eval_seed"] = args.eval_seed
+            envs = make_eval_envs(cfg.task, cfg.eval)
+            groups = {name: np.array(ks) for name, ks in goal_groups(envs, goals).items()}
+            for env in envs:
+                env.close()
+        where = "" if args.eval_seed is None else f", goals of eval_seed {args.eval_seed}"
+        print(f"{run}: {components} components{where}", flush=True)
         for way, mass, temperature, label in ways:
             probe = ComponentChoice(policy, way, mass, temperature)
             result = replay_evaluation(probe, cfg.task, cfg.eval, goals)
