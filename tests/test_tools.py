@@ -385,6 +385,11 @@ def test_component_choice_probe_replays_the_evaluation_fresh_and_changes_only_th
     other = run_tool("component_choice_probe", [tiny_mixture, "--goals", 2, "--ways", "fresh", "--eval-seed", 7],
                      capsys, monkeypatch).splitlines()
     assert other[0] == f"{tiny_mixture}: 3 components, goals of eval_seed 7"
+    for bad, message in ((["--nucleus", 1.5], "--nucleus: each share must be in (0, 1]"),
+                         (["--temperature", 0], "--temperature: each must be positive")):
+        with pytest.raises(SystemExit):
+            run_tool("component_choice_probe", [tiny_mixture, *bad], capsys, monkeypatch)
+        assert message in capsys.readouterr().err
     assert re.fullmatch(r"  fresh \d\.\d\d \((open|close) .*\); rank changes \d\.\d\d of steps", other[1])
     assert re.fullmatch(r"  nucleus 0.5 \d\.\d\d \(.*\); rank changes \d\.\d\d of steps", out[3])
     with pytest.raises(SystemExit, match="needs a state-based run with a mixture policy"):
