@@ -233,13 +233,16 @@ def replay_evaluation(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, g
     return _in_goal_order(sorted(wanted), kept, parts)
 
 
-def recorded_goal_groups(run_dir: str | Path, goals: list[int]) -> dict[str, np.ndarray]:
-    """The goal groups (`drawer`: open and close goals) a run's `eval.json` records, restricted to `goals`: how a
-    probe that replays the run's evaluation on goals 0 to n - 1 splits its success (goal k is its k-th outcome)."""
-    with open(Path(run_dir) / "eval.json") as f:
-        recorded = json.load(f)["groups"]
-    replayed = set(goals)
-    return {name: np.array([k for k in ks if k in replayed], int) for name, ks in recorded.items()}
+def task_goal_groups(task_cfg: DictConfig, goals: list[int]) -> dict[str, np.ndarray]:
+    """The task's goal groups (`drawer`: open and close goals, as an evaluation reports them) as positions in
+    `goals`: how a probe splits the success of `replay_evaluation(..., goals)`, whose k-th outcome is `goals[k]`'s."""
+    env = load_task(task_cfg).make_env(task_cfg)
+    try:
+        by_label = goal_groups([env], goals)
+    finally:
+        env.close()
+    position = {k: i for i, k in enumerate(goals)}
+    return {name: np.array([position[k] for k in ks], int) for name, ks in by_label.items()}
 
 
 def success_by_group(label: str, success: list[bool], groups: dict[str, np.ndarray]) -> str:

@@ -1,7 +1,5 @@
 """Evaluation rollouts: several environments in lockstep, each goal judged at its own final step."""
 
-import json
-
 import numpy as np
 import pytest
 
@@ -165,10 +163,15 @@ def test_a_replayed_evaluation_steps_the_goals_in_the_evaluations_own_batches(wo
         replay_evaluation(BatchSized(), cfg.task, cfg.eval, [7])
 
 
-def test_a_probes_success_line_splits_the_replay_by_the_groups_its_run_recorded(tmp_path):
-    from crl.evaluate import recorded_goal_groups, success_by_group
+def test_a_probes_success_line_splits_the_replay_by_the_tasks_goal_groups():
+    from crl.evaluate import success_by_group, task_goal_groups
+    from crl.tasks import load_task
 
-    (tmp_path / "eval.json").write_text(json.dumps({"groups": {"open": [0, 2, 3], "close": [1, 4]}}))
-    groups = recorded_goal_groups(tmp_path, [0, 1, 2, 3])  # goal 4 not replayed
-    assert {name: ks.tolist() for name, ks in groups.items()} == {"open": [0, 2, 3], "close": [1]}
-    assert success_by_group("fresh", [True, False, True, False], groups) == "fresh 0.50 (open 0.67, close 0.00)"
+    task_cfg = load_config(["task=drawer", "task.obs=state"]).task
+    env = load_task(task_cfg).make_env(task_cfg)
+    assert [env.goal_label(k) for k in (5, 0, 3, 6)] == ["close", "open", "open", "open"]
+    env.close()
+    groups = task_goal_groups(task_cfg, [5, 0, 3, 6])  # positions in a replay of these goals, in this order
+    assert {name: ks.tolist() for name, ks in groups.items()} == {"close": [0], "open": [1, 2, 3]}
+    assert success_by_group("fresh", [True, False, True, False], groups) == "fresh 0.50 (close 1.00, open 0.33)"
+    assert task_goal_groups(load_config(["task=reach"]).task, [0, 1]) == {}  # a task without labels: no groups

@@ -37,14 +37,7 @@ import torch
 from scipy.special import erfinv
 
 from crl.config import from_container
-from crl.evaluate import (
-    goal_groups,
-    make_eval_envs,
-    num_eval_goals,
-    recorded_goal_groups,
-    replay_evaluation,
-    success_by_group,
-)
+from crl.evaluate import num_eval_goals, replay_evaluation, success_by_group, task_goal_groups
 from crl.policy import load_policy
 
 
@@ -156,15 +149,10 @@ def main() -> None:
         if cfg.task.obs.value != "state" or components < 2:
             raise SystemExit(f"{run}: needs a state-based run with a mixture policy (task.obs {cfg.task.obs.value!r}, "
                              f"algo.actor_components {components})")
-        goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
-        if args.eval_seed is None:
-            groups = recorded_goal_groups(run, goals)
-        else:
+        if args.eval_seed is not None:
             cfg.task.options["eval_seed"] = args.eval_seed
-            envs = make_eval_envs(cfg.task, cfg.eval)
-            groups = {name: np.array(ks) for name, ks in goal_groups(envs, goals).items()}
-            for env in envs:
-                env.close()
+        goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
+        groups = task_goal_groups(cfg.task, goals)
         where = "" if args.eval_seed is None else f", goals of eval_seed {args.eval_seed}"
         print(f"{run}: {components} components{where}", flush=True)
         for way, mass, temperature, label in ways:

@@ -17,7 +17,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from crl.config import from_container
-from crl.evaluate import num_eval_goals, recorded_goal_groups, replay_evaluation, success_by_group
+from crl.evaluate import num_eval_goals, replay_evaluation, success_by_group, task_goal_groups
 from crl.policy import load_policy
 
 
@@ -55,7 +55,7 @@ def main() -> None:
         raise SystemExit(f"{args.a} and {args.b}: the two runs evaluate different tasks or goals (task.name, "
                          "eval.seed, task.options must match)")
     goals = list(range(args.goals or num_eval_goals(cfg.task, cfg.eval)))
-    groups = recorded_goal_groups(args.a, goals)
+    groups = task_goal_groups(cfg.task, goals)
     for k in args.steps:
         for label, first, then in (("A then B", a, b), ("B then A", b, a)):
             final = replay_evaluation(HandOver(first, then, k), cfg.task, cfg.eval, goals).success
