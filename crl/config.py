@@ -216,6 +216,10 @@ class EvalConfig:
     batch_envs: int = doc(10, "environments stepped in lockstep, so the policy runs on batches")
     workers: int = doc(2, "processes that share the evaluation goals (1 = in the training process); outcomes do not "
                           "depend on it while each process's batches keep 4 rows or more (crl/evaluate.py)")
+    component_temperature: float = doc(1.0, "a mixture policy (algo.actor_components > 1) draws its component from "
+                                       "its weights softened to w^(1/T), renormalised: 1 = the learnt weights, > 1 "
+                                       "flatter, inf = uniform; sampled actions only, training unchanged "
+                                       "(docs/dataset-size.md)")
     random_baseline: bool = doc(True, "also evaluate a uniform-random policy on the same goals")
     seed: int = doc(0, "seed of evaluation resets and action sampling")
 
@@ -434,6 +438,7 @@ def validate(cfg: DictConfig) -> None:
         (cfg.eval.every >= 0, "eval.every", "a non-negative integer"),
         (cfg.eval.batch_envs >= 1, "eval.batch_envs", "a positive integer"),
         (cfg.eval.workers >= 1, "eval.workers", "a positive integer"),
+        (cfg.eval.component_temperature > 0, "eval.component_temperature", "a positive number (inf: uniform)"),
         (cfg.task.image_size >= 8, "task.image_size", "at least 8 pixels"),
         (cfg.perf.threads is None or cfg.perf.threads >= 1, "perf.threads", "a positive integer or null"),
         (all(w >= 1 for w in a.state_encoder), "algo.state_encoder", "a list of positive layer widths"),

@@ -293,9 +293,12 @@ def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_bas
     """Success of `policy` (and optionally of a random policy) on the task's evaluation goals.
 
     With `eval.actions=both` the policy runs twice, sampling actions (the authors' evaluation, the headline
-    `success_rate`) and taking the mean action; each result is under "sampled"/"mean". Goals the task labels
-    (drawer: "open"/"close") also get their success rate per label. `envs` from `make_eval_envs` can be reused
-    across calls; otherwise they are made and closed here."""
+    `success_rate`) and taking the mean action; each result is under "sampled"/"mean". A mixture policy samples
+    its component at `eval.component_temperature`. Goals the task labels (drawer: "open"/"close") also get their
+    success rate per label. `envs` from `make_eval_envs` can be reused across calls; otherwise they are made and
+    closed here."""
+    if hasattr(policy, "component_temperature"):  # a random policy has no mixture
+        policy.component_temperature = eval_cfg.component_temperature
     num_goals = num_eval_goals(task_cfg, eval_cfg)
     own_envs = envs is None
     envs = envs or make_eval_envs(task_cfg, eval_cfg)
@@ -312,6 +315,8 @@ def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_bas
         primary = next(iter(results))
         report: dict[str, Any] = {"task": task_cfg.name, "horizon": task_cfg.horizon, "actions": primary,
                                   **results[primary].summary()}
+        if getattr(policy, "component_temperature", 1.0) != 1.0:
+            report["component_temperature"] = policy.component_temperature
         for mode, result in results.items():
             report[mode] = result.summary() | ({"by_group": _by_group(result.success, goals, groups)}
                                                if groups else {})

@@ -6,7 +6,9 @@ The artifact takes uint8 (B, H, W, 3) observation and goal images and returns ac
 un-normalisation and clipping are inside it. With `sample=true` it takes a third input, standard-normal noise
 (B, N), and returns clip(un-normalise(mean + std * noise)); by default it returns the mean action. N is the
 action's size A, or A + 1 for a mixture policy (`algo.actor_components` > 1; the last column picks the component,
-`GaussianActor.act`); the metadata's `noise_dim` says which.
+`GaussianActor.act`); the metadata's `noise_dim` says which. A mixture's sampled component is drawn at the
+checkpoint's `eval.component_temperature`, or at `component_temperature=T`: the program keeps it, and the metadata's
+`component_temperature` (and its config's) record it.
 `<out>.json` records image size, action space, normalisation, config, training step and version.
 `crl.policy.load_policy(out)` runs it without Lightning.
 """
@@ -70,8 +72,9 @@ def _write_onnx(graph: nn.Module, inputs: tuple, path: Path) -> None:
 
 
 def export_policy(ckpt: str | Path, fmt: str, out: str | Path, sample: bool = False,
-                  overwrite: bool = False) -> Path:
-    """Write `out` and `out.json`; both appear only when complete, and existing files are kept unless asked."""
+                  overwrite: bool = False, component_temperature: float | None = None) -> Path:
+    """Write `out` and `out.json`; both appear only when complete, and existing files are kept unless asked.
+    `component_temperature` (None: the checkpoint's `eval.component_temperature`) is traced into the program."""
     if fmt not in FORMATS:
         raise ValueError(f"format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
     out = Path(out).expanduser()
@@ -81,6 +84,8 @@ def export_policy(ckpt: str | Path, fmt: str, out: str | Path, sample: bool = Fa
             raise FileExistsError(f"{existing}: already exists; refusing to overwrite (pass overwrite=true)")
     checkpoint = load_checkpoint(ckpt)
     policy = Policy.from_checkpoint_dict(checkpoint, ckpt, "cpu", sample=sample)
+    if component_temperature is not None:
+        policy.component_temperature = component_temperature
     head = policy.head.eval()
     graph = (_SampledGraph if sample else _MeanGraph)(head).eval()
     inputs = _example_inputs(policy, 2, sample)
@@ -121,10 +126,16 @@ def artifact_metadata(fmt: str, sample: bool, policy: Policy, checkpoint: dict, 
         "sample": sample,
         "policy_std": head.std,
         "policy_components": head.actor.components,
+        "component_temperature": policy.component_temperature,
         "training_step": int(checkpoint.get("global_step", -1)),
         "source_checkpoint": str(Path(ckpt).resolve()),
-        "config": checkpoint["hyper_parameters"]["config"],
+        # the config the program runs under: its evaluation draws at the temperature traced into it
+        "config": _with_temperature(checkpoint["hyper_parameters"]["config"], policy.component_temperature),
     }
+
+
+def _with_temperature(config: dict, temperature: float) -> dict:
+    return {**config, "eval": {**(config.get("eval") or {}), "component_temperature": temperature}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -137,11 +148,14 @@ def main(argv: list[str] | None = None) -> int:
         "out": Arg(Path, None, help="the output file (default: the checkpoint's path with .pt or .onnx)"),
         "sample": Arg(bool, False, help="export the sampling policy instead of its mean action"),
         "overwrite": Arg(bool, False, help="replace an existing output file"),
+        "component_temperature": Arg(float, None, help="a mixture policy's sampled component drawn from its weights "
+                                     "softened to w^(1/T) (default: the checkpoint's eval.component_temperature)"),
     })
 
     def run(args: dict) -> int:
         out = args["out"] or args["ckpt"].with_suffix(FORMATS[args["format"]])
-        path = export_policy(args["ckpt"], args["format"], out, sample=args["sample"], overwrite=args["overwrite"])
+        path = export_policy(args["ckpt"], args["format"], out, sample=args["sample"], overwrite=args["overwrite"],
+                             component_temperature=args["component_temperature"])
         print(f"exported {path} (+ {metadata_path(path).name})")
         return 0
 

@@ -317,13 +317,16 @@ class GaussianActor(nn.Module):
         bounds. Observation and goal are stacked on channels (images) or features (states)."""
         return self.mean_head(self.encoder(torch.cat([obs, goals], dim=1)))
 
-    def components_of(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The mixture's means (B, K, A) and log-weights (B, K), in fp32."""
+    def components_of(self, params: torch.Tensor, temperature: float | torch.Tensor = 1.0
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The mixture's means (B, K, A) and log-weights (B, K), in fp32. A `temperature` T other than 1 softens the
+        weights to w^(1/T), renormalised (the logits divided by T: T > 1 flatter, T = inf uniform, T < 1 sharper),
+        the means unchanged; training's likelihood uses the learnt weights, T = 1."""
         params = params.float()  # under bf16 autocast the head's output is bf16; the likelihood is computed in fp32
         k, a = self.components, self.action_dim
         if k == 1:
             return params[:, None, :], params.new_zeros(params.shape[0], 1)
-        return params[:, : k * a].reshape(-1, k, a), torch.log_softmax(params[:, k * a:], dim=-1)
+        return params[:, : k * a].reshape(-1, k, a), torch.log_softmax(params[:, k * a:] / temperature, dim=-1)
 
     def log_prob(self, params: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """log pi(actions | s, g), summed over action dimensions, (B,): log N(actions; mean, std^2 I) for K = 1,
@@ -336,15 +339,19 @@ class GaussianActor(nn.Module):
             return per_component[:, 0]
         return torch.logsumexp(log_weights + per_component, dim=-1)
 
-    def act(self, params: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    def act(self, params: torch.Tensor, noise: torch.Tensor,
+            temperature: float | torch.Tensor = 1.0) -> torch.Tensor:
         """The action for standard-normal `noise` (B, noise_dim), reparameterised so gradients flow into the mean:
         mean + std * noise[:, :A]. A mixture first picks component k by inverse CDF over its weights sorted in
         decreasing order, at u = erf(|z| / sqrt 2) for the last column z (uniform on [0, 1) when z ~ N(0, 1)), so
-        zero noise gives the mean of the most probable component: the "mean action" of evaluation and export."""
+        zero noise gives the mean of the most probable component: the "mean action" of evaluation and export.
+        `temperature` softens the weights the component is drawn from (`components_of`); it leaves the most probable
+        component, and so the mean action, as it is."""
         if self.components == 1:
             return params + self.std * noise
-        means, log_weights = self.components_of(params)
-        order = torch.argsort(log_weights, dim=-1, descending=True)
+        means, log_weights = self.components_of(params, temperature)
+        # ranked by the learnt weights, which a temperature keeps in order (T = inf, whose weights all tie, included)
+        order = torch.argsort(self.components_of(params)[1], dim=-1, descending=True)
         below = torch.cumsum(torch.gather(log_weights.exp(), -1, order), dim=-1)[:, :-1]
         u = torch.erf(noise[:, -1:].float().abs() / math.sqrt(2.0))
         rank = (below <= u).sum(-1, keepdim=True)  # the first component whose cumulative weight exceeds u

@@ -35,17 +35,19 @@ class PolicyHead(nn.Module):
     un-normalise -> clip.
 
     `noise` is standard normal (B, N), N = `GaussianActor.noise_dim` (A, or A + 1 for a mixture policy, whose last
-    column picks the component): zeros give the mean action. Eager evaluation and the exported TorchScript
-    and ONNX programs all run this module, so they agree by construction.
+    column picks the component): zeros give the mean action. `component_temperature` T draws a mixture's component
+    from its weights softened to w^(1/T) (`eval.component_temperature`); a buffer, so an export bakes it in. Eager
+    evaluation and the exported TorchScript and ONNX programs all run this module, so they agree by construction.
     """
 
     def __init__(self, actor: GaussianActor, action_low, action_high, action_mean=None, action_std=None,
-                 images: bool = True):
+                 images: bool = True, component_temperature: float = 1.0):
         super().__init__()
         dim = len(action_low)
         self.actor = actor
         self.images = images
         self.std = float(actor.std)
+        self.register_buffer("component_temperature", torch.tensor(float(component_temperature)))
         as_tensor = lambda x, fill: torch.as_tensor(np.full(dim, fill) if x is None else x, dtype=torch.float32)  # noqa: E731
         self.register_buffer("action_low", as_tensor(action_low, 0.0))
         self.register_buffer("action_high", as_tensor(action_high, 0.0))
@@ -55,7 +57,7 @@ class PolicyHead(nn.Module):
     def forward(self, obs: torch.Tensor, goal: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         if self.images:
             obs, goal = to_float_image(obs), to_float_image(goal)
-        action = self.actor.act(self.actor(obs.float(), goal.float()).float(), noise)
+        action = self.actor.act(self.actor(obs.float(), goal.float()).float(), noise, self.component_temperature)
         action = action * self.action_std + self.action_mean
         return torch.maximum(torch.minimum(action, self.action_high), self.action_low)
 
@@ -96,6 +98,22 @@ class BasePolicy(ABC):
     def can_sample(self) -> bool:
         """Whether this runtime can sample actions (an artifact exported for mean actions cannot)."""
         return True
+
+    baked_temperature = 1.0  # an exported program's T, fixed when it was traced
+    source = "this policy"  # the file, for errors
+
+    @property
+    def component_temperature(self) -> float:
+        """T of `eval.component_temperature`: a mixture policy draws its component from its weights softened to
+        w^(1/T); no effect on a one-Gaussian policy or on mean actions. An exported program keeps the T it was
+        exported with."""
+        return self.baked_temperature
+
+    @component_temperature.setter
+    def component_temperature(self, value: float) -> None:
+        if value != self.baked_temperature:
+            raise CheckpointError(f"{self.source}: exported with component_temperature={self.baked_temperature:g}, "
+                                  f"asked for {value:g}; re-export with component_temperature={value:g}")
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; re-seeds action sampling when `seed` is given."""
@@ -146,6 +164,16 @@ class Policy(BasePolicy):
     def device(self) -> torch.device:
         return self.head.action_low.device
 
+    @property
+    def component_temperature(self) -> float:
+        return float(self.head.component_temperature)
+
+    @component_temperature.setter
+    def component_temperature(self, value: float) -> None:
+        if not value > 0:
+            raise ValueError(f"component_temperature: expected a positive number (inf: uniform), got {value}")
+        self.head.component_temperature.fill_(float(value))
+
     def portable(self) -> Policy:
         """A copy on the CPU that pickles into another process (parallel evaluation)."""
         import copy
@@ -166,7 +194,8 @@ class Policy(BasePolicy):
     def from_module(cls, module, sample: bool, seed: int) -> Policy:
         hp = module.hparams
         head = PolicyHead(module.policy_actor, hp.action_low, hp.action_high, module.action_mean.cpu(),
-                          module.action_std.cpu(), images=len(hp.obs_shape) == 3).to(module.device)  # shares the actor
+                          module.action_std.cpu(), images=len(hp.obs_shape) == 3,
+                          component_temperature=configured_temperature(hp.config)).to(module.device)  # shares the actor
         return cls(head, tuple(hp.obs_shape), sample, seed, hp.config)
 
     @classmethod
@@ -195,7 +224,8 @@ class Policy(BasePolicy):
             first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise CheckpointError(f"{path}: actor weights do not match its config ({first_line})") from exc
         head = PolicyHead(actor, hparams["action_low"], hparams["action_high"], state.get("action_mean"),
-                          state.get("action_std"), images=len(obs_shape) == 3).to(device)
+                          state.get("action_std"), images=len(obs_shape) == 3,
+                          component_temperature=cfg.eval.component_temperature).to(device)
         default = getattr(cfg.eval.actions, "value", cfg.eval.actions) != "mean"
         return cls(head, obs_shape, default if sample is None else sample, seed, hparams["config"])
 
@@ -207,6 +237,7 @@ class TorchScriptPolicy(BasePolicy):
             self.program = torch.jit.load(str(path), map_location=device)
         self.device = device
         self.takes_noise = meta["sample"]
+        self.baked_temperature, self.source = float(meta.get("component_temperature", 1.0)), str(path)
         super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"],
                          meta.get("noise_dim"))
 
@@ -233,6 +264,7 @@ class OnnxPolicy(BasePolicy):
             raise CheckpointError(f"{path}: ONNX policies need onnxruntime (pip install 'stable-crl[onnx]')") from exc
         self.session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
         self.input_names = [i.name for i in self.session.get_inputs()]
+        self.baked_temperature, self.source = float(meta.get("component_temperature", 1.0)), str(path)
         super().__init__(artifact_obs_shape(meta), meta["action_dim"], sample, seed, meta["config"],
                          meta.get("noise_dim"))
 
@@ -264,6 +296,11 @@ def load_policy(path: str | Path, device: str = "cpu", sample: bool | None = Non
     if meta["format"] == "torchscript":
         return TorchScriptPolicy(path, meta, device, use_sample, seed)
     return OnnxPolicy(path, meta, use_sample, seed)
+
+
+def configured_temperature(config: dict) -> float:
+    """`eval.component_temperature` of a run's config as saved in its checkpoint (1: configs from before the key)."""
+    return float((config.get("eval") or {}).get("component_temperature", 1.0))
 
 
 def artifact_obs_shape(meta: dict) -> tuple[int, ...]:

@@ -218,3 +218,45 @@ def test_an_exported_mixture_policy_takes_one_more_noise_column_and_picks_the_mo
     eager = load_policy(mixture_checkpoint, sample=True)
     np.testing.assert_allclose(eager._run(obs, goal, noise), expected(noise), atol=1e-5, rtol=0)
     assert eager.select_action(obs, goal).shape == (6, 2)
+
+
+@pytest.mark.parametrize("fmt, suffix", [("torchscript", ".pt"), ("onnx", ".onnx")])
+def test_an_export_keeps_the_component_temperature_it_was_given(mixture_checkpoint, reach_dataset, tmp_path, fmt,
+                                                                 suffix, capsys):
+    from crl.evaluate import main as evaluate_main
+
+    obs, goal = inputs("real", 6, reach_dataset)
+    noise = np.random.default_rng(1).standard_normal((6, 3)).astype(np.float32)
+    noise[:, 2] = [0.0, 0.2, 0.6, 1.0, 1.6, 2.5]
+    eager = load_policy(mixture_checkpoint, sample=True)
+    learnt = eager._run(obs, goal, noise)
+    eager.component_temperature = 3.0
+    softened = eager._run(obs, goal, noise)
+    assert not np.allclose(softened, learnt)  # some draw lands on another component
+    np.testing.assert_array_equal(softened[0], learnt[0])  # zero noise: the likeliest component at any T
+    out = export_policy(mixture_checkpoint, fmt, tmp_path / f"t{suffix}", sample=True, component_temperature=3.0)
+    meta = json.loads((tmp_path / f"t{suffix}.json").read_text())
+    assert meta["component_temperature"] == 3.0 and meta["config"]["eval"]["component_temperature"] == 3.0
+    exported = load_policy(out)
+    np.testing.assert_allclose(exported._run(obs, goal, noise), softened, atol=1e-5, rtol=0)
+    assert evaluate_main([f"ckpt={out}", f"out={tmp_path / 'e'}", "eval.num_goals=2", "eval.workers=1"]) == 0
+    assert json.loads((tmp_path / "e/eval.json").read_text())["component_temperature"] == 3.0
+    # the program cannot draw at another temperature: one error naming the file, nothing written
+    assert evaluate_main([f"ckpt={out}", f"out={tmp_path / 'f'}", "eval.component_temperature=2"]) == 2
+    assert f"{out}: exported with component_temperature=3, asked for 2" in capsys.readouterr().err
+    assert not (tmp_path / "f").exists()
+
+
+def test_evaluate_draws_a_checkpoints_mixture_at_the_asked_temperature(mixture_checkpoint, tmp_path, capsys):
+    from crl.evaluate import main as evaluate_main
+
+    assert evaluate_main([f"ckpt={mixture_checkpoint}", f"out={tmp_path / 'e'}", "eval.num_goals=2",
+                          "eval.workers=2", "eval.component_temperature=inf", "eval.random_baseline=false"]) == 0
+    assert json.loads((tmp_path / "e/eval.json").read_text())["component_temperature"] == float("inf")
+    assert evaluate_main([f"ckpt={mixture_checkpoint}", f"out={tmp_path / 'f'}",
+                          "eval.component_temperature=0"]) == 2
+    assert "eval.component_temperature" in capsys.readouterr().err
+    assert export_main([f"ckpt={mixture_checkpoint}", "format=torchscript", f"out={tmp_path / 'p.pt'}",
+                        "component_temperature=-1"]) == 2
+    assert "component_temperature: expected a positive number" in capsys.readouterr().err
+    assert not (tmp_path / "p.pt").exists()

@@ -165,6 +165,21 @@ def test_a_mixture_picks_its_component_from_the_last_noise_column_and_zero_noise
     assert shares.tolist() == pytest.approx([0.2, 0.5, 0.3], abs=0.01)  # 14 std apart: each sample is nearest its own
 
 
+def test_a_temperature_softens_the_weights_a_mixture_draws_from_and_keeps_the_likeliest_mean():
+    actor = mixture_actor()
+    # T = 2: w^(1/2) renormalised, (0.447, 0.707, 0.548) / 1.702 = (0.263, 0.415, 0.322)
+    assert actor.components_of(MIXTURE, 2.0)[1].exp()[0].tolist() == pytest.approx([0.2628, 0.4155, 0.3218], abs=1e-4)
+    assert actor.components_of(MIXTURE, math.inf)[1].exp()[0].tolist() == pytest.approx([1 / 3] * 3)
+    # in the learnt order (0.5, 0.3, 0.2): T = 1 cuts u at 0.5 and 0.8, T = 2 at 0.415 and 0.737, T = inf at 1/3, 2/3;
+    # z = 0.6 gives u = 0.452, z = 1.2 gives u = 0.770
+    for z, means in ((0.6, (1.0, -1.0, -1.0)), (1.2, (-1.0, 0.0, 0.0))):
+        noise = torch.tensor([[0.0, 0.0, z]])
+        picked = [actor.act(MIXTURE, noise, t)[0, 0].item() for t in (1.0, 2.0, math.inf)]
+        assert picked == pytest.approx(list(means))
+    for t in (0.5, 2.0, math.inf):  # zero noise: the learnt likeliest mean, (1, 1), whatever the temperature
+        assert actor.act(MIXTURE, torch.zeros(1, 3), t).tolist() == [[1.0, 1.0]]
+
+
 def test_a_mixture_sample_moves_only_the_chosen_components_mean():
     actor = mixture_actor()
     params = MIXTURE.clone().requires_grad_(True)

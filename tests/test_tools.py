@@ -189,9 +189,8 @@ def test_nucleus_column_scales_the_component_quantile_into_the_likeliest_share()
 
 
 def test_temperature_softens_the_weights_the_policy_acts_on_and_leaves_the_means():
-    from types import SimpleNamespace
-
     from crl.networks import GaussianActor, StateEncoder
+    from crl.policy import Policy, PolicyHead
 
     probe = tool("component_choice_probe")
     actor = GaussianActor(StateEncoder(3, [8], False, stack=2), 2, 8, 1, False, 1e-3, std=1e-3, components=3)
@@ -199,19 +198,14 @@ def test_temperature_softens_the_weights_the_policy_acts_on_and_leaves_the_means
     with torch.no_grad():  # a constant output: means (0, 0), (1, 0), (2, 0); weights 0.8, 0.15, 0.05
         last.weight.zero_()
         last.bias.copy_(torch.tensor([0.0, 0.0, 1.0, 0.0, 2.0, 0.0, *np.log([0.8, 0.15, 0.05])]))
-
-    def select_action(obs, goal, rngs):
-        noise = torch.tensor(np.stack([rng.standard_normal(actor.noise_dim) for rng in rngs]), dtype=torch.float32)
-        with torch.no_grad():
-            return actor.act(actor(torch.as_tensor(obs), torch.as_tensor(goal)), noise).numpy()
-
-    policy = SimpleNamespace(head=SimpleNamespace(actor=actor), select_action=select_action, reset=lambda seed: None)
+    policy = Policy(PolicyHead(actor, [-5.0, -5.0], [5.0, 5.0], images=False), (3,), sample=True)
     obs = np.zeros((1000, 3), np.float32)
     for temperature, shares in ((1.0, [0.8, 0.15, 0.05]), (float("inf"), [1 / 3] * 3), (0.5, [0.96, 0.034, 0.004])):
         choice = probe.ComponentChoice(policy, "fresh", temperature=temperature)
         rngs = [np.random.default_rng(i) for i in range(1000)]
         picked = np.rint(choice.select_action(obs, obs, rngs)[:, 0]).astype(int)  # std 1e-3: the mean's x, k
         np.testing.assert_allclose(np.bincount(picked, minlength=3) / 1000, shares, atol=0.04)
+        assert policy.component_temperature == temperature  # the evaluation's own setting, not a patched output
 
 
 def test_component_ranks_are_the_ranks_the_actor_samples_from():

@@ -64,8 +64,9 @@ class ComponentNoise:
 
 
 class ComponentChoice:
-    """The policy, with each goal's noise stream wrapped by `ComponentNoise` and its mixture's weight logits divided
-    by `temperature`; counts how often the chosen component's rank changes from one step to the next."""
+    """The policy, with each goal's noise stream wrapped by `ComponentNoise` and its mixture's component drawn at
+    `temperature` (the evaluation's `eval.component_temperature`); counts how often the chosen component's rank
+    changes from one step to the next."""
 
     observation = "state"
 
@@ -83,22 +84,15 @@ class ComponentChoice:
     def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list) -> np.ndarray:
         wrapped = [self.noise.setdefault(id(rng), ComponentNoise(rng, self.way, self.mass)) for rng in rngs]
         actor = self.policy.head.actor
-        params = []  # the actor's output for this step, as the policy acts on it (no second forward pass)
-
-        def soften(module, inputs, output):
-            if self.temperature != 1.0:
-                output = output.clone()
-                output[:, -actor.components:] /= self.temperature  # the weight logits; the means come first
-            params.append(output)
-            return output
-
-        handle = actor.register_forward_hook(soften)
+        params = []  # the actor's output for this step (no second forward pass)
+        handle = actor.register_forward_hook(lambda module, inputs, output: params.append(output))
+        self.policy.component_temperature = self.temperature
         try:
             actions = self.policy.select_action(obs, goal, rngs=wrapped)
         finally:
             handle.remove()
         z = torch.tensor([noise.last for noise in wrapped], dtype=torch.float32)
-        ranks = component_ranks(actor.components_of(params[0])[1], z).tolist()
+        ranks = component_ranks(actor.components_of(params[0], self.temperature)[1], z).tolist()
         for rng, rank in zip(rngs, ranks, strict=True):
             if id(rng) in self.rank:
                 self.steps += 1
