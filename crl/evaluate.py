@@ -209,6 +209,7 @@ def replay_evaluation(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, g
     the evaluation's. Each batch is one `rollout` call, so a policy that counts its calls counts steps from its
     episodes' start.
     `wrap` wraps each environment, for a probe that records what the evaluation does not."""
+    use_component_temperature(policy, eval_cfg)
     all_goals = list(range(num_eval_goals(task_cfg, eval_cfg)))
     wanted = set(all_goals if goals is None else goals)
     if wanted - set(all_goals):
@@ -231,6 +232,13 @@ def replay_evaluation(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, g
         for env in made:
             env.close()
     return _in_goal_order(sorted(wanted), kept, parts)
+
+
+def use_component_temperature(policy: Any, eval_cfg: DictConfig) -> None:
+    """Have a mixture policy draw its component at `eval.component_temperature` (a policy without the setting, such
+    as the random one or a probe's wrapper that sets its own, is left as it is)."""
+    if hasattr(policy, "component_temperature"):
+        policy.component_temperature = eval_cfg.component_temperature
 
 
 def task_goal_groups(task_cfg: DictConfig, goals: list[int]) -> dict[str, np.ndarray]:
@@ -297,8 +305,7 @@ def evaluate(policy: Any, task_cfg: DictConfig, eval_cfg: DictConfig, random_bas
     its component at `eval.component_temperature`. Goals the task labels (drawer: "open"/"close") also get their
     success rate per label. `envs` from `make_eval_envs` can be reused across calls; otherwise they are made and
     closed here."""
-    if hasattr(policy, "component_temperature"):  # a random policy has no mixture
-        policy.component_temperature = eval_cfg.component_temperature
+    use_component_temperature(policy, eval_cfg)
     num_goals = num_eval_goals(task_cfg, eval_cfg)
     own_envs = envs is None
     envs = envs or make_eval_envs(task_cfg, eval_cfg)

@@ -175,3 +175,16 @@ def test_a_probes_success_line_splits_the_replay_by_the_tasks_goal_groups():
     assert {name: ks.tolist() for name, ks in groups.items()} == {"close": [0], "open": [1, 2, 3]}
     assert success_by_group("fresh", [True, False, True, False], groups) == "fresh 0.50 (close 1.00, open 0.33)"
     assert task_goal_groups(load_config(["task=reach"]).task, [0, 1]) == {}  # a task without labels: no groups
+
+
+def test_an_evaluation_and_its_replay_draw_a_mixture_at_the_configured_temperature():
+    class Tempered(BatchSized):
+        component_temperature = 1.0
+
+    cfg = reach_config(1, 7)
+    cfg.eval.component_temperature = 3.0
+    for run in (lambda p: evaluate(p, cfg.task, cfg.eval), lambda p: replay_evaluation(p, cfg.task, cfg.eval, [0])):
+        policy = Tempered()
+        run(policy)
+        assert policy.component_temperature == 3.0
+    assert "component_temperature" not in evaluate(BatchSized(), reach_config(1, 7).task, reach_config(1, 7).eval)

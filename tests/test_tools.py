@@ -264,6 +264,9 @@ def test_drawer_probe_replays_the_runs_own_evaluation(tiny_run, capsys, monkeypa
     assert re.search(r"at the final step (\d\.\d\d);", out).group(1) == f"{report['success_rate']:.2f}"
     counts = re.findall(r"(open|close) goals (reached|failed) (\d+)/(\d+)/(\d+)", out)
     assert sum(int(n) for *_, a, b, c in counts for n in (a, b, c)) == 2  # every goal counted once
+    with pytest.raises(SystemExit):
+        run_tool("drawer_probe", [run, "--temperature", 0], capsys, monkeypatch)
+    assert "--temperature: must be positive" in capsys.readouterr().err
 
 
 def test_a_hand_over_between_a_policy_and_itself_is_that_policy_alone(tiny_run, capsys, monkeypatch):

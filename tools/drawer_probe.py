@@ -8,9 +8,10 @@ how far the drawer moved; the end effector's closest approach to the drawer hand
 position, its distance from the latter at the final step and the length of its path (medians over goals); and, for
 open and close goals apart and by outcome, on which side of the handle bar the arm waits before the drawer moves
 (`bar_side`): behind it, where the scripted opening hooks the fingers, or in front, where the scripted closing
-pushes. Used for the paper-sized-dataset diagnosis in docs/dataset-size.md:
+pushes. `--temperature T` rolls a mixture policy out with its component drawn at `eval.component_temperature=T`
+in place of the run's own. Used for the paper-sized-dataset diagnosis in docs/dataset-size.md:
 
-    python tools/drawer_probe.py runs/a runs/b --goals 50
+    python tools/drawer_probe.py runs/a runs/b --goals 50 [--temperature 2]
 """
 import argparse
 
@@ -57,9 +58,11 @@ class SceneRecorder:
         return obs, reward, terminated, truncated, info
 
 
-def probe(run_dir: str, goals: int | None) -> str:
+def probe(run_dir: str, goals: int | None, temperature: float | None = None) -> str:
     policy = load_policy(f"{run_dir}/checkpoints/last.ckpt", sample=True)
     cfg = from_container(policy.config)  # the task and seeds the run's own evaluation used
+    if temperature is not None:
+        cfg.eval.component_temperature = temperature
     goals = goals or num_eval_goals(cfg.task, cfg.eval)
     episodes: list = []
     replay_evaluation(policy, cfg.task, cfg.eval, list(range(goals)), wrap=lambda env: SceneRecorder(env, episodes))
@@ -109,9 +112,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders of state-based drawer trainings")
     parser.add_argument("--goals", type=int, default=None, help="default: as many as the run's evaluation")
+    parser.add_argument("--temperature", type=float, default=None, metavar="T",
+                        help="a mixture's eval.component_temperature (default: the run's own)")
     args = parser.parse_args()
+    if args.temperature is not None and not args.temperature > 0:
+        parser.error(f"--temperature: must be positive (inf: uniform), got {args.temperature}")
     for run in args.runs:
-        print(probe(run, args.goals), flush=True)
+        print(probe(run, args.goals, args.temperature), flush=True)
 
 
 if __name__ == "__main__":
