@@ -326,7 +326,11 @@ class GaussianActor(nn.Module):
         k, a = self.components, self.action_dim
         if k == 1:
             return params[:, None, :], params.new_zeros(params.shape[0], 1)
-        return params[:, : k * a].reshape(-1, k, a), torch.log_softmax(params[:, k * a:] / temperature, dim=-1)
+        return params[:, : k * a].reshape(-1, k, a), torch.log_softmax(self.weight_logits(params) / temperature, dim=-1)
+
+    def weight_logits(self, params: torch.Tensor) -> torch.Tensor:
+        """A mixture's K weight logits (B, K), after its K means in the head's output."""
+        return params[:, self.components * self.action_dim:].float()
 
     def log_prob(self, params: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """log pi(actions | s, g), summed over action dimensions, (B,): log N(actions; mean, std^2 I) for K = 1,
@@ -350,8 +354,8 @@ class GaussianActor(nn.Module):
         if self.components == 1:
             return params + self.std * noise
         means, log_weights = self.components_of(params, temperature)
-        # ranked by the learnt weights, which a temperature keeps in order (T = inf, whose weights all tie, included)
-        order = torch.argsort(self.components_of(params)[1], dim=-1, descending=True)
+        # ranked by the learnt logits, whose order a temperature keeps (T = inf, whose weights all tie, included)
+        order = torch.argsort(self.weight_logits(params), dim=-1, descending=True)
         below = torch.cumsum(torch.gather(log_weights.exp(), -1, order), dim=-1)[:, :-1]
         u = torch.erf(noise[:, -1:].float().abs() / math.sqrt(2.0))
         rank = (below <= u).sum(-1, keepdim=True)  # the first component whose cumulative weight exceeds u

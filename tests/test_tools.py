@@ -202,6 +202,7 @@ def test_temperature_softens_the_weights_the_policy_acts_on_and_leaves_the_means
     obs = np.zeros((1000, 3), np.float32)
     for temperature, shares in ((1.0, [0.8, 0.15, 0.05]), (float("inf"), [1 / 3] * 3), (0.5, [0.96, 0.034, 0.004])):
         choice = probe.ComponentChoice(policy, "fresh", temperature=temperature)
+        choice.reset()  # as a rollout does before its first step
         rngs = [np.random.default_rng(i) for i in range(1000)]
         picked = np.rint(choice.select_action(obs, obs, rngs)[:, 0]).astype(int)  # std 1e-3: the mean's x, k
         np.testing.assert_allclose(np.bincount(picked, minlength=3) / 1000, shares, atol=0.04)

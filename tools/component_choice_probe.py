@@ -80,13 +80,13 @@ class ComponentChoice:
         self.noise.clear()
         self.rank.clear()
         self.policy.reset(seed)
+        self.policy.component_temperature = self.temperature  # the policy is shared by the ways, one after another
 
     def select_action(self, obs: np.ndarray, goal: np.ndarray, rngs: list) -> np.ndarray:
         wrapped = [self.noise.setdefault(id(rng), ComponentNoise(rng, self.way, self.mass)) for rng in rngs]
         actor = self.policy.head.actor
         params = []  # the actor's output for this step (no second forward pass)
         handle = actor.register_forward_hook(lambda module, inputs, output: params.append(output))
-        self.policy.component_temperature = self.temperature
         try:
             actions = self.policy.select_action(obs, goal, rngs=wrapped)
         finally:
