@@ -25,3 +25,6 @@ trainer:
 eval:
   videos: 1
   batch_envs: 4
+  # in the training process: spawning evaluation workers (each importing torch and MuJoCo) would take longer than
+  # the seconds-long run itself; the worker path has its own tests (eval.workers=2)
+  workers: 1
