@@ -16,6 +16,7 @@ from crl.baselines.losses import (
     chi2_value_loss,
     discriminator_loss,
     dual_residual,
+    effective_sample_share,
     expectile_loss,
     gofar_weights,
     iql_losses,
@@ -49,6 +50,14 @@ def test_weighted_bc_weights_each_log_likelihood_and_sends_no_gradient_into_the_
     assert weights.grad is None and log_prob.grad.tolist() == pytest.approx([-1.0, -0.25])
     plain, _ = weighted_bc_loss(t(-1.0, -3.0))
     assert plain.item() == pytest.approx(2.0)
+
+
+def test_effective_sample_share_is_one_for_equal_weights_and_one_over_b_for_a_single_weighted_sample():
+    assert effective_sample_share(t(0.3, 0.3, 0.3, 0.3)).item() == pytest.approx(1.0)
+    assert effective_sample_share(t(0.0, 5.0, 0.0, 0.0)).item() == pytest.approx(1 / 4)
+    # (1 + 1 + 0.05 + 0.05)^2 / (4 (1 + 1 + 0.0025 + 0.0025)): two samples of four carry the batch
+    assert effective_sample_share(t(1.0, 1.0, 0.05, 0.05)).item() == pytest.approx(2.1**2 / (4 * 2.005))
+    assert effective_sample_share(t(0.0, 0.0)).item() == 0.0
 
 
 def test_expectile_loss_weights_positive_residuals_by_tau_and_negative_by_one_minus_tau():
@@ -329,8 +338,9 @@ def test_prior_crl_is_the_papers_description_small_mlps_no_layernorm_standard_in
 def test_each_loss_reports_its_documented_metrics():
     x = t(0.5, -0.5)
     assert set(weighted_bc_loss(x)[1]) == {"actor/bc_loss"}
-    assert set(weighted_bc_loss(x, t(1.0, 2.0))[1]) == {"actor/bc_loss", "actor/weight"}
+    assert set(weighted_bc_loss(x, t(1.0, 2.0))[1]) == {"actor/bc_loss", "actor/weight", "actor/weight_ess"}
     assert weighted_bc_loss(x, t(1.0, 2.0))[1]["actor/weight"].item() == pytest.approx(1.5)
+    assert weighted_bc_loss(x, t(1.0, 2.0))[1]["actor/weight_ess"].item() == pytest.approx(9 / 10)
     q = t([1.0, 2.0], [0.0, 1.0])
     _, iql = iql_losses(q, q, t(0.1, 0.3), x, t(1.0, 0.0), discount=0.9, expectile=0.9)
     assert set(iql) == {"critic/value_loss", "critic/q_loss", "critic/v"}

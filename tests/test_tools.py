@@ -155,6 +155,28 @@ def test_the_mixture_summary_reads_weights_distances_and_a_reference_in_units_of
         "reference off likeliest": np.hypot(1.5, 0.8) / 0.5, "reference off average": 0.0}, abs=1e-6)
 
 
+def test_the_weight_summary_reads_the_share_the_heaviest_samples_hold_and_whose_goals_they_are():
+    weights = torch.tensor([1.0] * 9 + [11.0])  # one sample of ten holds 11 of the weight's 20
+    summary = tool("weight_probe").weight_summary(weights, torch.arange(1, 11))
+    assert summary == pytest.approx({"ess": 20**2 / (10 * (9 + 121)), "top-10% mass": 11 / 20,
+                                     "weighted goal offset": (45 + 11 * 10) / 20, "goal offset": 5.5})
+
+
+def test_the_mixture_fit_summary_asks_whether_the_likeliest_component_explains_the_heavy_samples_actions():
+    from crl.networks import GaussianActor, StateEncoder
+
+    actor = GaussianActor(StateEncoder(3, [8], False, stack=2), 2, 8, 1, False, 1e-3, std=0.5, components=2)
+    # means (0, 0) and (3, 0) with weights 0.8 and 0.2 at every point; the heaviest sample took (3, 0), the rest (0, 0)
+    params = torch.tensor([[0.0, 0.0, 3.0, 0.0, np.log(0.8), np.log(0.2)]]).repeat(10, 1)
+    action = torch.zeros(10, 2)
+    action[9, 0] = 3.0
+    weights = torch.tensor([1.0] * 9 + [11.0])
+    summary = tool("weight_probe").mixture_fit_summary(actor, params, action, weights)
+    assert summary == pytest.approx({"top weight (heaviest 10%)": 0.8, "top weight (rest)": 0.8,
+                                     "action's component is the likeliest (heaviest 10%)": 0.0,
+                                     "action's component is the likeliest (rest)": 1.0})
+
+
 def test_component_noise_keeps_the_action_noise_and_sets_the_component_column_by_way():
     probe = tool("component_choice_probe")
     stream = np.random.default_rng(7).standard_normal((3, 4))  # the goal's own draws, three steps of 4
@@ -392,3 +414,28 @@ def test_component_choice_probe_replays_the_evaluation_fresh_and_changes_only_th
     assert re.fullmatch(r"  nucleus 0.5 \d\.\d\d \(.*\); rank changes \d\.\d\d of steps", out[3])
     with pytest.raises(SystemExit, match="needs a state-based run with a mixture policy"):
         run_tool("component_choice_probe", [run], capsys, monkeypatch)
+
+
+def test_weight_probe_reads_a_weighted_baselines_held_out_batches_and_refuses_other_methods(tiny_run, capsys,
+                                                                                           monkeypatch):
+    from crl.train import main
+
+    run, data, _ = tiny_run
+    wgcsl = run.parent / "wgcsl-mixture"
+    threads = torch.get_num_threads()
+    assert main(["experiment=smoke", "task=drawer", "task.obs=state", "algo=wgcsl", "algo.actor_components=2",
+                 "algo.state_encoder=[16]", "task.collect.transitions=400", "task.horizon=8", "task.num_eval_goals=2",
+                 "eval.batch_envs=2", "eval.videos=0", "eval.random_baseline=false", "trainer.max_steps=10",
+                 "trainer.val_every=5", "logger=none", f"run_dir={wgcsl}", f"data.path={data}"]) == 0
+    torch.set_num_threads(threads)
+    capsys.readouterr()
+    lines = run_tool("weight_probe", [wgcsl, "--batches", 2], capsys, monkeypatch).splitlines()
+    assert lines[0] == f"{wgcsl}: wgcsl, 2 component(s), step 10, 2 held-out batches of 16"
+    numbers = dict(re.findall(r"\s*([^;]+?) (-?[\d.]+)(?:;|$)", lines[1]))
+    assert list(numbers) == ["ess", "top-10% mass", "weighted goal offset", "goal offset",
+                             "top weight (heaviest 10%)", "top weight (rest)",
+                             "action's component is the likeliest (heaviest 10%)",
+                             "action's component is the likeliest (rest)"]
+    assert 1 / 16 <= float(numbers["ess"]) <= 1 and 0.5 <= float(numbers["top weight (rest)"]) <= 1
+    with pytest.raises(SystemExit, match="is not a value-weighted baseline"):
+        run_tool("weight_probe", [run], capsys, monkeypatch)

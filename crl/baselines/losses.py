@@ -27,7 +27,18 @@ def weighted_bc_loss(log_prob_data: torch.Tensor, weights: torch.Tensor | None =
         return bc_loss, {"actor/bc_loss": bc_loss.detach()}
     weights = weights.detach().float()
     loss = -(weights * log_prob_data).mean()
-    return loss, {"actor/bc_loss": bc_loss.detach(), "actor/weight": weights.mean()}
+    return loss, {"actor/bc_loss": bc_loss.detach(), "actor/weight": weights.mean(),
+                  "actor/weight_ess": effective_sample_share(weights)}
+
+
+def effective_sample_share(weights: torch.Tensor) -> torch.Tensor:
+    """Kish's effective sample size of a weighted batch as a share of its size, (sum_i w_i)^2 / (B sum_i w_i^2), in
+    (0, 1]: 1 when every sample weighs the same, 1/B when one sample holds all the weight. How much of the batch a
+    weighted behaviour cloning learns from; 0 for a batch of zero weights."""
+    weights = weights.detach().float()
+    square_sum = (weights**2).sum()
+    return torch.where(square_sum > 0, weights.sum() ** 2 / (weights.numel() * square_sum.clamp_min(1e-30)),
+                       torch.zeros_like(square_sum))
 
 
 def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
