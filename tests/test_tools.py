@@ -349,20 +349,25 @@ def test_critic_pull_probe_judges_each_actor_under_one_critic(tiny_run, capsys, 
     assert evaluated and all("|target - mu| 0.00" in line for line in evaluated)  # the actor is its own reference
 
 
-@pytest.fixture(scope="module")
-def tiny_mixture(tiny_run):
-    """The same run's GCBC with a mixture of three Gaussians, on its dataset."""
+def train_beside(tiny_run, name: str, *overrides: str) -> Path:
+    """A run of `tiny_run`'s settings with `overrides`, on its dataset, into the folder `name` beside it."""
     from crl.train import main
 
     run, data, _ = tiny_run
-    mixture = run.parent / "mixture"
+    folder = run.parent / name
     threads = torch.get_num_threads()
-    assert main(["experiment=smoke", "task=drawer", "task.obs=state", "algo=gcbc", "algo.actor_components=3",
-                 "algo.state_encoder=[16]", "task.collect.transitions=400", "task.horizon=8", "task.num_eval_goals=2",
-                 "eval.batch_envs=2", "eval.videos=0", "eval.random_baseline=false", "trainer.max_steps=10",
-                 "trainer.val_every=5", "logger=none", f"run_dir={mixture}", f"data.path={data}"]) == 0
+    assert main(["experiment=smoke", "task=drawer", "task.obs=state", *overrides, "algo.state_encoder=[16]",
+                 "task.collect.transitions=400", "task.horizon=8", "task.num_eval_goals=2", "eval.batch_envs=2",
+                 "eval.videos=0", "eval.random_baseline=false", "trainer.max_steps=10", "trainer.val_every=5",
+                 "logger=none", f"run_dir={folder}", f"data.path={data}"]) == 0
     torch.set_num_threads(threads)
-    return mixture
+    return folder
+
+
+@pytest.fixture(scope="module")
+def tiny_mixture(tiny_run):
+    """The same run's GCBC with a mixture of three Gaussians, on its dataset."""
+    return train_beside(tiny_run, "mixture", "algo=gcbc", "algo.actor_components=3")
 
 
 def test_mixture_probe_reads_a_mixture_run_against_a_one_gaussian_reference(tiny_run, tiny_mixture, capsys,
@@ -418,16 +423,8 @@ def test_component_choice_probe_replays_the_evaluation_fresh_and_changes_only_th
 
 def test_weight_probe_reads_a_weighted_baselines_held_out_batches_and_refuses_other_methods(tiny_run, capsys,
                                                                                            monkeypatch):
-    from crl.train import main
-
-    run, data, _ = tiny_run
-    wgcsl = run.parent / "wgcsl-mixture"
-    threads = torch.get_num_threads()
-    assert main(["experiment=smoke", "task=drawer", "task.obs=state", "algo=wgcsl", "algo.actor_components=2",
-                 "algo.state_encoder=[16]", "task.collect.transitions=400", "task.horizon=8", "task.num_eval_goals=2",
-                 "eval.batch_envs=2", "eval.videos=0", "eval.random_baseline=false", "trainer.max_steps=10",
-                 "trainer.val_every=5", "logger=none", f"run_dir={wgcsl}", f"data.path={data}"]) == 0
-    torch.set_num_threads(threads)
+    run, _, _ = tiny_run
+    wgcsl = train_beside(tiny_run, "wgcsl-mixture", "algo=wgcsl", "algo.actor_components=2")
     capsys.readouterr()
     lines = run_tool("weight_probe", [wgcsl, "--batches", 2], capsys, monkeypatch).splitlines()
     assert lines[0] == f"{wgcsl}: wgcsl, 2 component(s), step 10, 2 held-out batches of 16"
