@@ -436,3 +436,6 @@ def test_weight_probe_reads_a_weighted_baselines_held_out_batches_and_refuses_ot
     assert 1 / 16 <= float(numbers["ess"]) <= 1 and 0.5 <= float(numbers["top weight (rest)"]) <= 1
     with pytest.raises(SystemExit, match="is not a value-weighted baseline"):
         run_tool("weight_probe", [run], capsys, monkeypatch)
+    with pytest.raises(SystemExit):
+        run_tool("weight_probe", [wgcsl, "--batches", 0], capsys, monkeypatch)
+    assert "--batches: expected a positive number of batches, got 0" in capsys.readouterr().err
