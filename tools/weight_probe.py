@@ -34,11 +34,18 @@ from crl.policy import load_checkpoint
 from crl.tasks import dataset_path
 
 
+def heaviest_tenth(weights: torch.Tensor) -> torch.Tensor:
+    """(B,) bool: the tenth of the batch (at least one sample) that carries the largest weights."""
+    heavy = torch.zeros_like(weights, dtype=torch.bool)
+    heavy[weights.topk(max(1, len(weights) // 10)).indices] = True
+    return heavy
+
+
 def weight_summary(weights: torch.Tensor, goal_offset: torch.Tensor) -> dict[str, float]:
     """The probe's weight numbers for one batch: `weights` (B,) the actor's, `goal_offset` (B,) frames s to g."""
-    heavy = weights.topk(max(1, len(weights) // 10)).values
     offset = goal_offset.float()
-    return {"ess": effective_sample_share(weights).item(), "top-10% mass": (heavy.sum() / weights.sum()).item(),
+    heavy_mass = weights[heaviest_tenth(weights)].sum() / weights.sum()
+    return {"ess": effective_sample_share(weights).item(), "top-10% mass": heavy_mass.item(),
             "weighted goal offset": ((weights * offset).sum() / weights.sum()).item(),
             "goal offset": offset.mean().item()}
 
@@ -51,8 +58,7 @@ def mixture_fit_summary(actor, params: torch.Tensor, action: torch.Tensor, weigh
     log_resp = log_weights + torch.distributions.Normal(means, actor.std).log_prob(action[:, None]).sum(-1)
     owner_is_likeliest = (log_resp.argmax(-1) == log_weights.argmax(-1)).float()
     top_weight = log_weights.exp().max(-1).values
-    heavy = torch.zeros_like(weights, dtype=torch.bool)
-    heavy[weights.topk(max(1, len(weights) // 10)).indices] = True
+    heavy = heaviest_tenth(weights)
     return {"top weight (heaviest 10%)": top_weight[heavy].mean().item(),
             "top weight (rest)": top_weight[~heavy].mean().item(),
             "action's component is the likeliest (heaviest 10%)": owner_is_likeliest[heavy].mean().item(),
@@ -80,11 +86,11 @@ def probe_run(run: str, batches: int) -> dict[str, float]:
         for index, batch in enumerate(loader):
             b = module.prepare_batch(batch)
             b = replace_goals_by_next(b, module.algo.positive_goal_prob, torch.Generator().manual_seed(index))
-            _, weights, _ = module.value_objective(b)
-            summary = weight_summary(weights.float(), b["goal_offset"])
+            weights = module.value_objective(b)[1].float()
+            summary = weight_summary(weights, b["goal_offset"])
             if actor.components > 1:
                 obs, goal = module.bc_inputs(b["observation"], b["goal"], torch.Generator().manual_seed(index))
-                summary |= mixture_fit_summary(actor, actor(obs, goal), b["action"], weights.float())
+                summary |= mixture_fit_summary(actor, actor(obs, goal), b["action"], weights)
             for name, value in summary.items():
                 totals[name] = totals.get(name, 0.0) + value / batches
     print(f"{run}: {cfg.algo.method.value}, {actor.components} component(s), step {step}, {batches} held-out "
