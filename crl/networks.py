@@ -335,13 +335,17 @@ class GaussianActor(nn.Module):
     def log_prob(self, params: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """log pi(actions | s, g), summed over action dimensions, (B,): log N(actions; mean, std^2 I) for K = 1,
         log sum_k w_k N(actions; mu_k, std^2 I) for K > 1."""
+        joint = self.component_log_joint(params, actions)
+        return joint[:, 0] if self.components == 1 else torch.logsumexp(joint, dim=-1)
+
+    def component_log_joint(self, params: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """(B, K): log w_k + log N(actions; mu_k, std^2 I) per component, the terms `log_prob` sums; their argmax
+        is the component most responsible for each action."""
         means, log_weights = self.components_of(params)
         var = self.std**2
         per_component = (-((actions[:, None, :] - means) ** 2) / (2 * var) - math.log(self.std)
                          - 0.5 * math.log(2 * math.pi)).sum(-1)
-        if self.components == 1:
-            return per_component[:, 0]
-        return torch.logsumexp(log_weights + per_component, dim=-1)
+        return log_weights + per_component
 
     def act(self, params: torch.Tensor, noise: torch.Tensor,
             temperature: float | torch.Tensor = 1.0) -> torch.Tensor:

@@ -149,6 +149,9 @@ def test_a_mixture_policy_log_prob_is_the_log_of_the_weighted_gaussian_densities
     density = lambda m: math.exp(-((0.5 - m) ** 2 + (0.2 - m) ** 2) / (2 * 0.25)) / (2 * math.pi * 0.25)  # noqa: E731
     expected = math.log(0.2 * density(0.0) + 0.5 * density(1.0) + 0.3 * density(-1.0))
     assert actor.log_prob(MIXTURE, a).item() == pytest.approx(expected, rel=1e-6)
+    joint = actor.component_log_joint(MIXTURE, a)[0].tolist()  # each term of the sum, log w_k N(a; mu_k)
+    assert joint == pytest.approx([math.log(w * density(m)) for w, m in ((0.2, 0.0), (0.5, 1.0), (0.3, -1.0))],
+                                  rel=1e-6)
 
 
 def test_a_mixture_picks_its_component_from_the_last_noise_column_and_zero_noise_is_the_likeliest_mean():

@@ -54,9 +54,8 @@ def mixture_fit_summary(actor, params: torch.Tensor, action: torch.Tensor, weigh
                         ) -> dict[str, float]:
     """For a mixture actor's `params` at a batch's (s, g): its largest weight, and whether the component of largest
     responsibility for the data's `action` is the likeliest one, on the heaviest tenth of `weights` and the rest."""
-    means, log_weights = actor.components_of(params)
-    log_resp = log_weights + torch.distributions.Normal(means, actor.std).log_prob(action[:, None]).sum(-1)
-    owner_is_likeliest = (log_resp.argmax(-1) == log_weights.argmax(-1)).float()
+    log_weights = actor.components_of(params)[1]
+    owner_is_likeliest = (actor.component_log_joint(params, action).argmax(-1) == log_weights.argmax(-1)).float()
     top_weight = log_weights.exp().max(-1).values
     heavy = heaviest_tenth(weights)
     return {"top weight (heaviest 10%)": top_weight[heavy].mean().item(),
