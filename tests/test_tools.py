@@ -421,10 +421,15 @@ def test_component_choice_probe_replays_the_evaluation_fresh_and_changes_only_th
         run_tool("component_choice_probe", [run], capsys, monkeypatch)
 
 
-def test_weight_probe_reads_a_weighted_baselines_held_out_batches_and_refuses_other_methods(tiny_run, capsys,
-                                                                                           monkeypatch):
-    run, _, _ = tiny_run
-    wgcsl = train_beside(tiny_run, "wgcsl-mixture", "algo=wgcsl", "algo.actor_components=2")
+@pytest.fixture(scope="module")
+def tiny_wgcsl_mixture(tiny_run):
+    """The same run's WGCSL with a mixture of two Gaussians, on its dataset."""
+    return train_beside(tiny_run, "wgcsl-mixture", "algo=wgcsl", "algo.actor_components=2")
+
+
+def test_weight_probe_reads_a_weighted_baselines_held_out_batches_and_refuses_other_methods(
+        tiny_run, tiny_wgcsl_mixture, capsys, monkeypatch):
+    run, wgcsl = tiny_run[0], tiny_wgcsl_mixture
     capsys.readouterr()
     lines = run_tool("weight_probe", [wgcsl, "--batches", 2], capsys, monkeypatch).splitlines()
     assert lines[0] == f"{wgcsl}: wgcsl, 2 component(s), step 10, 2 held-out batches of 16"
@@ -439,3 +444,22 @@ def test_weight_probe_reads_a_weighted_baselines_held_out_batches_and_refuses_ot
     with pytest.raises(SystemExit):
         run_tool("weight_probe", [wgcsl, "--batches", 0], capsys, monkeypatch)
     assert "--batches: expected a positive number of batches, got 0" in capsys.readouterr().err
+
+
+def test_weight_probe_reweighs_with_another_weight_setting(tiny_wgcsl_mixture, capsys, monkeypatch):
+    wgcsl = tiny_wgcsl_mixture
+    capsys.readouterr()
+    # the threshold at the 90th percentile from step 1 on, zero weight below it: of a batch of 16 advantages
+    # (torch.quantile interpolates between the 14th and 15th), the two largest keep a weight, so the effective
+    # share lies in (1/16, 2/16] and the heaviest tenth (one sample) holds at least half the weight
+    sharp = ["--set", "algo.wgcsl_baw_delta=100", "--set", "algo.wgcsl_baw_max=90", "--set", "algo.wgcsl_baw_floor=0"]
+    lines = run_tool("weight_probe", [wgcsl, "--batches", 2, *sharp], capsys, monkeypatch).splitlines()
+    assert lines[0].endswith("batches of 16, weights with algo.wgcsl_baw_delta=100, weights with "
+                             "algo.wgcsl_baw_max=90, weights with algo.wgcsl_baw_floor=0")
+    numbers = dict(re.findall(r"\s*([^;]+?) (-?[\d.]+)(?:;|$)", lines[1]))
+    assert 1 / 16 < float(numbers["ess"]) <= 2 / 16 + 1e-3 and float(numbers["top-10% mass"]) >= 0.5
+    for bad, message in ((["--set", "algo.discount=0.5"], "--set algo.discount=0.5: expected KEY=VALUE with KEY "
+                                                           "one of algo.iql_temperature"),
+                         (["--set", "algo.wgcsl_adv_clip=high"], "--set algo.wgcsl_adv_clip=high")):
+        with pytest.raises(SystemExit, match=re.escape(message)):
+            run_tool("weight_probe", [wgcsl, *bad], capsys, monkeypatch)

@@ -15,10 +15,14 @@ s', the run's own step for WGCSL's rising best-advantage threshold) and prints t
 
 and for a mixture policy (`algo.actor_components` > 1) the largest component weight at the batch's (s, g), on the
 heaviest tenth and on the rest, and how often the component that best explains the data's action (the largest
-responsibility w_k N(a | mu_k, sigma)) is the likeliest one, on the heaviest tenth and on the rest. Used in
-docs/dataset-size.md:
+responsibility w_k N(a | mu_k, sigma)) is the likeliest one, on the heaviest tenth and on the rest.
 
-    python tools/weight_probe.py runs/wgcsl-k5 runs/gciql-k5 [--batches 4]
+`--set algo.KEY=VALUE` recomputes the weights with another setting of a key that turns trained values into weights
+and that no value network learns from (GC-IQL's temperature and clip, WGCSL's clip and best-advantage schedule):
+what the run's values would weigh under that setting, to choose a setting by its weights before training it. The
+mixture numbers still describe the run's own actor. Used in docs/dataset-size.md:
+
+    python tools/weight_probe.py runs/wgcsl-k5 runs/gciql-k5 [--batches 4] [--set algo.iql_temperature=0.005]
 """
 import argparse
 from unittest import mock
@@ -28,10 +32,14 @@ import torch
 from crl.algorithms import module_from_checkpoint
 from crl.baselines.losses import effective_sample_share
 from crl.baselines.weighted import ValueWeightedBC, replace_goals_by_next
-from crl.config import from_container
+from crl.config import ConfigError, apply_overrides, from_container
 from crl.data.datamodule import GoalDataModule
 from crl.policy import load_checkpoint
 from crl.tasks import dataset_path
+
+# the keys only the actor's weights read: the value losses learn the same with any setting of them
+WEIGHT_KEYS = ("algo.iql_temperature", "algo.iql_max_weight", "algo.wgcsl_adv_clip", "algo.wgcsl_baw_max",
+               "algo.wgcsl_baw_delta", "algo.wgcsl_baw_floor")
 
 
 def heaviest_tenth(weights: torch.Tensor) -> torch.Tensor:
@@ -64,13 +72,28 @@ def mixture_fit_summary(actor, params: torch.Tensor, action: torch.Tensor, weigh
             "action's component is the likeliest (rest)": owner_is_likeliest[~heavy].mean().item()}
 
 
-def probe_run(run: str, batches: int) -> dict[str, float]:
+def weight_overrides(pairs: list[str]) -> list[tuple[str, str]]:
+    """`--set KEY=VALUE` pairs as (key, value), each key one of WEIGHT_KEYS."""
+    dotted = []
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in WEIGHT_KEYS:
+            raise SystemExit(f"--set {pair}: expected KEY=VALUE with KEY one of {', '.join(WEIGHT_KEYS)}")
+        dotted.append((key, value))
+    return dotted
+
+
+def probe_run(run: str, batches: int, overrides: list[tuple[str, str]] = ()) -> dict[str, float]:
     ckpt_path = f"{run}/checkpoints/last.ckpt"
     module = module_from_checkpoint(ckpt_path)
     if not isinstance(module, ValueWeightedBC):
         raise SystemExit(f"{ckpt_path}: algo.method {module.hparams['config']['algo']['method']!r} is not a "
                          "value-weighted baseline (valid: gciql, wgcsl, gofar)")
     cfg = from_container(module.hparams["config"])
+    try:
+        module.algo = apply_overrides(cfg, list(overrides)).algo
+    except ConfigError as exc:
+        raise SystemExit(f"--set {exc}") from exc
     path = dataset_path(cfg)
     if not path.exists():
         raise SystemExit(f"{ckpt_path}: its dataset {path} does not exist (collect it with python -m tasks.collect)")
@@ -92,8 +115,9 @@ def probe_run(run: str, batches: int) -> dict[str, float]:
                 summary |= mixture_fit_summary(actor, actor(obs, goal), b["action"], weights)
             for name, value in summary.items():
                 totals[name] = totals.get(name, 0.0) + value / batches
+    weighted_by = "".join(f", weights with {key}={value}" for key, value in overrides)
     print(f"{run}: {cfg.algo.method.value}, {actor.components} component(s), step {step}, {batches} held-out "
-          f"batches of {cfg.data.batch_size}", flush=True)
+          f"batches of {cfg.data.batch_size}{weighted_by}", flush=True)
     print("  " + "; ".join(f"{name} {value:.3f}" for name, value in totals.items()), flush=True)
     return totals
 
@@ -102,12 +126,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders of value-weighted baselines (gciql, wgcsl, gofar)")
     parser.add_argument("--batches", type=int, default=4, help="held-out batches to average over")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help=f"weigh with another setting of one of {', '.join(WEIGHT_KEYS)} (repeatable)")
     args = parser.parse_args()
     if args.batches < 1:
         parser.error(f"--batches: expected a positive number of batches, got {args.batches}")
+    overrides = weight_overrides(args.set)
     torch.set_num_threads(1)
     for run in args.runs:
-        probe_run(run, args.batches)
+        probe_run(run, args.batches, overrides)
 
 
 if __name__ == "__main__":
