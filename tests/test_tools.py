@@ -162,6 +162,18 @@ def test_the_weight_summary_reads_the_share_the_heaviest_samples_hold_and_whose_
                                      "weighted goal offset": (45 + 11 * 10) / 20, "goal offset": 5.5})
 
 
+def test_the_training_logs_effective_share_is_averaged_over_each_quarter_of_the_steps():
+    ess_by_quarter = tool("weight_probe").ess_by_quarter
+    # a 100-step run logged at steps 9, 19, ..., 99: quarters [0, 25), [25, 50), [50, 75), [75, 100]
+    log = {"train/actor/weight_ess": [(step, step / 100) for step in range(9, 100, 10)], "train/actor/loss": [(9, 1.0)]}
+    assert ess_by_quarter(log, 100) == pytest.approx([(0.09 + 0.19) / 2, (0.29 + 0.39 + 0.49) / 3,
+                                                      (0.59 + 0.69) / 2, (0.79 + 0.89 + 0.99) / 3])
+    # the last step counts in the fourth quarter
+    quarters = ess_by_quarter({"train/actor/weight_ess": [(80, 0.5), (100, 0.7)]}, 100)
+    assert np.isnan(quarters[:3]).all() and quarters[3] == pytest.approx(0.6)
+    assert ess_by_quarter({"train/actor/loss": [(9, 1.0)]}, 100) is None  # a run from before the share was logged
+
+
 def test_the_mixture_fit_summary_asks_whether_the_likeliest_component_explains_the_heavy_samples_actions():
     from crl.networks import GaussianActor, StateEncoder
 
@@ -439,6 +451,8 @@ def test_weight_probe_reads_a_weighted_baselines_held_out_batches_and_refuses_ot
                              "action's component is the likeliest (heaviest 10%)",
                              "action's component is the likeliest (rest)"]
     assert 1 / 16 <= float(numbers["ess"]) <= 1 and 0.5 <= float(numbers["top weight (rest)"]) <= 1
+    share = r"(\d\.\d{3}|nan)"
+    assert re.fullmatch(rf"  training log's ess by quarter of its steps: {share}(, {share}){{3}}", lines[2])
     with pytest.raises(SystemExit, match="is not a value-weighted baseline"):
         run_tool("weight_probe", [run], capsys, monkeypatch)
     with pytest.raises(SystemExit):

@@ -15,7 +15,9 @@ s', the run's own step for WGCSL's rising best-advantage threshold) and prints t
 
 and for a mixture policy (`algo.actor_components` > 1) the largest component weight at the batch's (s, g), on the
 heaviest tenth and on the rest, and how often the component that best explains the data's action (the largest
-responsibility w_k N(a | mu_k, sigma)) is the likeliest one, on the heaviest tenth and on the rest.
+responsibility w_k N(a | mu_k, sigma)) is the likeliest one, on the heaviest tenth and on the rest. A second line
+gives, from the run's training log, the effective share its actor trained with, averaged over each quarter of its
+steps: the held-out numbers describe the final values only, and the weights change as the values learn.
 
 `--set algo.KEY=VALUE` recomputes the weights with another setting of a key that turns trained values into weights
 and that no value network learns from (GC-IQL's temperature and clip, WGCSL's clip and best-advantage schedule):
@@ -25,6 +27,7 @@ mixture numbers still describe the run's own actor. Used in docs/dataset-size.md
     python tools/weight_probe.py runs/wgcsl-k5 runs/gciql-k5 [--batches 4] [--set algo.iql_temperature=0.005]
 """
 import argparse
+from pathlib import Path
 from unittest import mock
 
 import torch
@@ -34,6 +37,7 @@ from crl.baselines.losses import effective_sample_share
 from crl.baselines.weighted import ValueWeightedBC, replace_goals_by_next
 from crl.config import ConfigError, apply_overrides, from_container
 from crl.data.datamodule import GoalDataModule
+from crl.plots import read_metrics
 from crl.policy import load_checkpoint
 from crl.tasks import dataset_path
 
@@ -70,6 +74,17 @@ def mixture_fit_summary(actor, params: torch.Tensor, action: torch.Tensor, weigh
             "top weight (rest)": top_weight[~heavy].mean().item(),
             "action's component is the likeliest (heaviest 10%)": owner_is_likeliest[heavy].mean().item(),
             "action's component is the likeliest (rest)": owner_is_likeliest[~heavy].mean().item()}
+
+
+def ess_by_quarter(series: dict[str, list[tuple[int, float]]], max_steps: int) -> list[float] | None:
+    """The training log's `train/actor/weight_ess` averaged over each quarter of `max_steps` (NaN for a quarter
+    with no entry); None where the log has none (runs from before it was logged)."""
+    quarters: list[list[float]] = [[], [], [], []]
+    for step, value in series.get("train/actor/weight_ess", []):
+        quarters[min(4 * step // max_steps, 3)].append(value)
+    if not any(quarters):
+        return None
+    return [sum(q) / len(q) if q else float("nan") for q in quarters]
 
 
 def weight_overrides(pairs: list[str]) -> list[tuple[str, str]]:
@@ -119,6 +134,10 @@ def probe_run(run: str, batches: int, overrides: list[tuple[str, str]] = ()) -> 
     print(f"{run}: {cfg.algo.method.value}, {actor.components} component(s), step {step}, {batches} held-out "
           f"batches of {cfg.data.batch_size}{weighted_by}", flush=True)
     print("  " + "; ".join(f"{name} {value:.3f}" for name, value in totals.items()), flush=True)
+    log = Path(run) / "metrics.csv"
+    quarters = ess_by_quarter(read_metrics(log), cfg.trainer.max_steps) if log.is_file() else None
+    print("  training log's ess by quarter of its steps: "
+          + (", ".join(f"{q:.3f}" for q in quarters) if quarters else "not logged"), flush=True)
     return totals
 
 
