@@ -128,12 +128,14 @@ def test_a_runs_command_has_preset_task_cell_seed_and_resumes_from_its_newest_ch
 
 
 def _finished(run: Run, success: float, close: float, open_: float, random: float, accuracy: list[float],
-              bc_loss: list[float] = (), categorical: list[float] = ()):
+              bc_loss: list[float] = (), categorical: list[float] = (), mean_action: float | None = None):
     run.folder.mkdir(parents=True)
     groups = {"close": {"success_rate": close, "num_goals": 20}, "open": {"success_rate": open_, "num_goals": 30}}
     report = {"step": 30, "success_rate": success, "num_goals": 50,
               "sampled": {"success_rate": success, "num_goals": 50, "by_group": groups},
               "random_policy": {"success_rate": random}}
+    if mean_action is not None:
+        report["mean"] = {"success_rate": mean_action, "num_goals": 50}
     (run.folder / "eval.json").write_text(json.dumps(report))
     rows = [{"step": 10 * (i + 1), "val/critic/binary_accuracy": a} for i, a in enumerate(accuracy)]
     for row, c in zip(rows, categorical, strict=False):
@@ -152,7 +154,8 @@ def test_the_aggregate_gives_mean_and_std_over_seeds_per_cell_with_groups_random
     runs = plan(suite, "state", 2, tmp_path, tasks=("drawer",), cells=("stable_crl", "gcbc"))
     by = {(r.cell.name, r.seed): r for r in runs}
     _finished(by["stable_crl", 0], 0.6, 0.9, 0.4, 0.34, [0.7, 0.8], [9.0, 5.0], [0.01, 0.05])
-    _finished(by["stable_crl", 1], 0.4, 0.7, 0.2, 0.34, [0.6, 0.996], [8.0, 4.0], [0.01, 0.004])  # at chance
+    _finished(by["stable_crl", 1], 0.4, 0.7, 0.2, 0.34, [0.6, 0.996], [8.0, 4.0], [0.01, 0.004],  # at chance
+              mean_action=0.1)
     _finished(by["gcbc", 0], 0.2, 0.5, 0.0, 0.34, [], [3.5])  # gcbc seed 1 has not finished: left out, n = 1
     _add_wall_time(by["stable_crl", 0].folder, 240.0)
     _add_wall_time(by["stable_crl", 0].folder, 120.0)  # interrupted, then resumed: both attempts count
@@ -172,14 +175,19 @@ def test_the_aggregate_gives_mean_and_std_over_seeds_per_cell_with_groups_random
     md = (folder / "results.md").read_text()
     assert "| stable_crl | 0.50 ± 0.14 | 0.80 | 0.30 | 0.34 | 0.898 | 0.027 | 4.50 | 4.5 | 2 |" in md  # (6 + 3) / 2
     assert "| gcbc | 0.20 | 0.50 | 0.00 | 0.34 |  |  | 3.50 |  | 1 |" in md
+    # the runs behind the means, a column per seed; gcbc's seed 1 has not finished
+    assert ("| cell | seed 0 | seed 1 |\n| --- | --- | --- |\n"
+            "| stable_crl | 0.60 (close 0.90, open 0.40) | 0.40 (close 0.70, open 0.20) [mean actions 0.10] |\n"
+            "| gcbc | 0.20 (close 0.50, open 0.00) |  |\n") in md
     # the command of the whole plan, not of what has finished so far
     assert ("`python -m crl.bench suite=comparison seeds=2 preset=state tasks=drawer cells=stable_crl,gcbc "
             "trainer.max_steps=30 out=<dir>` (preset `state`: `experiment=state`): 3 of its 4 runs finished") in md
     with (folder / "results.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert [(r["cell"], r["seed"], float(r["success"]), r["wall_min"], r["bc_loss"], r["categorical_accuracy"])
-            for r in rows] == [("stable_crl", "0", 0.6, "6.0", "5.0", "0.05"), ("gcbc", "0", 0.2, "", "3.5", ""),
-                               ("stable_crl", "1", 0.4, "3.0", "4.0", "0.004")]
+    assert [(r["cell"], r["seed"], float(r["success"]), r["wall_min"], r["bc_loss"], r["categorical_accuracy"],
+             r["mean_action_success"]) for r in rows] == [("stable_crl", "0", 0.6, "6.0", "5.0", "0.05", ""),
+                                                          ("gcbc", "0", 0.2, "", "3.5", "", ""),
+                                                          ("stable_crl", "1", 0.4, "3.0", "4.0", "0.004", "0.1")]
     for png in ("comparison.png", "comparison-curves.png"):
         assert (folder / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -311,6 +319,7 @@ def test_merge_adds_an_earlier_tables_rows_to_the_folders_and_quotes_that_tables
     # (0.7, 0.5, 0.9): mean 0.7, std 0.2; held-out BC loss (7, 5, 9), the merged rows' read back from their csv
     assert "| stable_crl | 0.70 ± 0.20 | 0.70 | 0.70 | 0.34 | 0.800 |  | 7.00 |" in md
     assert "| no_layernorm | 0.30 ± 0.20 |" in md
+    assert "| stable_crl | 0.70 (close 0.70, open 0.70) | 0.50 (close 0.50, open 0.50) | 0.90 (" in md  # seed by seed
     assert ("`python -m crl.bench suite=ablation seeds=2:3 preset=cpu cells=stable_crl,no_layernorm out=<dir>` "
             "(preset `cpu`: `experiment=default`): 2 of its 2 runs finished. The table adds 4 rows of "
             f"`{kept / 'results.csv'}` (seeds 0, 1 of stable_crl and no_layernorm), runs whose folders are not in "

@@ -92,7 +92,8 @@ def read_run(run: Run) -> dict | None:
     row = {"task": run.task, "cell": run.cell.name, "seed": run.seed, "x": run.cell.x,
            "success": headline["success_rate"], "step": step, "trained_in": trainer if borrowed else None,
            "random": (report.get("random_policy") or _task_random(run)).get("success_rate"),
-           "groups": {g: v["success_rate"] for g, v in headline.get("by_group", {}).items()}}
+           "groups": {g: v["success_rate"] for g, v in headline.get("by_group", {}).items()},
+           "mean_action_success": report.get("mean", {}).get("success_rate")}
     # a run on borrowed weights evaluated its task once, on the final weights; its metrics.csv is the trainer's,
     # whose success curve is another task's, but whose critic is its own
     once = [(float(step), headline["success_rate"])] if borrowed and step is not None else []
@@ -131,7 +132,7 @@ def _attempt_commits(trainer: Path) -> tuple[str | None, list[str]]:
 # read back by `rows_from_table`; the optional ones last, as tables written before them lack them
 CSV_LEADING = ("task", "cell", "seed", "step", "success")
 CSV_TRAILING = ("random", "binary_accuracy", "wall_min")
-CSV_OPTIONAL = ("bc_loss", "categorical_accuracy")
+CSV_OPTIONAL = ("bc_loss", "categorical_accuracy", "mean_action_success")
 
 
 def rows_from_table(path: Path, suite: Suite) -> list[dict]:
@@ -161,7 +162,8 @@ def rows_from_table(path: Path, suite: Suite) -> list[dict]:
                          "step": number("step", int), "random": number("random"),
                          "groups": {g: v for g in groups if (v := number(f"success_{g}")) is not None},
                          "curves": {"success": [], **{name: [] for _, name in HELD_OUT}},
-                         "wall_min": number("wall_min"), **{name: number(name) for _, name in HELD_OUT}})
+                         "wall_min": number("wall_min"), "mean_action_success": number("mean_action_success"),
+                         **{name: number(name) for _, name in HELD_OUT}})
             if (run := (r["task"], r["cell"], rows[-1]["seed"])) in seen:
                 raise ConfigError(f"merge: {path} line {line}: {r['task']}'s {r['cell']} seed {r['seed']} is "
                                   "reported on an earlier line too (expected one row per run)")
@@ -250,7 +252,7 @@ def aggregate(suite: Suite, runs: list[Run], folder: Path, merge: Path | None = 
     table = summarise(rows, suite)
     setting = json.loads((folder / "suite.json").read_text()) if (folder / "suite.json").is_file() else None
     (folder / "results.md").write_text(results_markdown(suite, table, groups, setting, own, runs,
-                                                        _merge_provenance(merge, earlier) if merge else ""))
+                                                        _merge_provenance(merge, earlier) if merge else "", rows))
     if rows:
         from crl.plots import suite_figures
 
@@ -393,10 +395,38 @@ SUCCESS_NOTE = ("Success at the final evaluation with sampled actions, mean ± s
                 "over its resumed attempts.")
 
 
+def _seed_text(row: dict, groups: list[str]) -> str:
+    """One run's sampled-action success, its goal groups' in brackets and its mean actions' after them."""
+    text = f"{row['success']:.2f}"
+    if in_groups := [f"{g} {row['groups'][g]:.2f}" for g in groups if g in row["groups"]]:
+        text += f" ({', '.join(in_groups)})"
+    if row.get("mean_action_success") is not None:
+        text += f" [mean actions {row['mean_action_success']:.2f}]"
+    return text
+
+
+def per_seed_lines(suite: Suite, task: str, all_rows: list[dict], groups: list[str]) -> list[str]:
+    """A task's runs one by one, a row per cell and a column per seed, where any cell has more than one seed:
+    the numbers behind each mean ± std."""
+    mine = [r for r in all_rows if r["task"] == task]
+    seeds = sorted({r["seed"] for r in mine})
+    if len(seeds) < 2:
+        return []
+    by_run = {(r["cell"], r["seed"]): r for r in mine}
+    lines = ["Per seed (sampled actions; the goal groups' success in brackets, then the mean actions'):", "",
+             "| " + " | ".join(["cell", *(f"seed {s}" for s in seeds)]) + " |",
+             "| " + " | ".join(["---"] * (1 + len(seeds))) + " |"]
+    for cell in (c.name for c in suite.cells if any(r["cell"] == c.name for r in mine)):
+        lines.append("| " + " | ".join([cell, *(_seed_text(by_run[cell, s], groups) if (cell, s) in by_run else ""
+                                                for s in seeds)]) + " |")
+    return [*lines, ""]
+
+
 def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], setting: dict | None = None,
-                     rows: list[dict] = (), runs: list[Run] = (), merged: str = "") -> str:
+                     rows: list[dict] = (), runs: list[Run] = (), merged: str = "", all_rows: list[dict] = ()) -> str:
     """The suite's tables; with its setting and plan, first the command that reproduces it and how much of it has
-    finished (`rows`: the folder's own), and `merged`, the sentence on an earlier table's rows joined to them."""
+    finished (`rows`: the folder's own), and `merged`, the sentence on an earlier table's rows joined to them;
+    with `all_rows` (the folder's and the merged ones), each task's runs seed by seed under its table."""
     lines = [f"# {suite.name}: {suite.description}", ""]
     if setting and rows and runs:
         lines += [_provenance(suite, setting, rows, runs) + (f" {merged}" if merged else ""), ""]
@@ -417,6 +447,7 @@ def results_markdown(suite: Suite, table: list[dict], all_groups: list[str], set
                      "" if t.get("wall_min") is None else f"{t['wall_min']:.1f}", str(t["n"])]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+        lines += per_seed_lines(suite, task, all_rows, groups)
     claims = [c for c in suite.claims if c.task in {t["task"] for t in table}]
     if claims:
         lines += ["## Against the paper", "",
