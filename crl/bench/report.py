@@ -406,7 +406,7 @@ def _seed_text(row: dict, groups: list[str]) -> str:
 
 
 def per_seed_lines(suite: Suite, task: str, all_rows: list[dict], groups: list[str]) -> list[str]:
-    """A task's runs one by one, a row per cell and a column per seed, where any cell has more than one seed:
+    """A task's runs one by one, a row per cell and a column per seed, where its runs span more than one seed:
     the numbers behind each mean ± std."""
     mine = [r for r in all_rows if r["task"] == task]
     seeds = sorted({r["seed"] for r in mine})
