@@ -163,7 +163,7 @@ def test_replacing_goals_by_next_observations_marks_them_reached():
 
 
 def test_gciql_value_objective_recomputed_sample_by_sample():
-    m = tiny("gciql", "algo.positive_goal_prob=0.0")
+    m = tiny("gciql", "algo.positive_goal_prob=0.0", "algo.iql_max_weight=1e9")
     for p in m.parameters():  # leave the initial point, where every value is ~0
         p.data.add_(0.2 * torch.randn_like(p))
     m.targets["q"].load_state_dict(m.values["q"].state_dict())
@@ -171,7 +171,9 @@ def test_gciql_value_objective_recomputed_sample_by_sample():
         for p in m.targets["q"].parameters():
             p.mul_(0.5)
     batch = float_batch(1)
-    loss, weights, _ = m.value_objective(batch)
+    unclipped = m.value_objective(batch)[1].sort(descending=True).values
+    m.algo.iql_max_weight = (unclipped[1] + unclipped[2]).item() / 2  # a clip that the two largest weights reach
+    loss, weights, metrics = m.value_objective(batch)
     q_net, v_net, target = m.values["q"], m.values["v"], m.targets["q"]
     tau, beta, gamma = m.algo.iql_expectile, m.algo.iql_temperature, m.algo.discount
     total_v = total_q = 0.0
@@ -188,6 +190,8 @@ def test_gciql_value_objective_recomputed_sample_by_sample():
             expected_weights.append(min(math.exp(u / beta), m.algo.iql_max_weight))
     assert loss.item() == pytest.approx((total_v / B + total_q / B).item(), rel=1e-4)
     assert weights.tolist() == pytest.approx(expected_weights, rel=1e-4)
+    assert sum(w == m.algo.iql_max_weight for w in expected_weights) == 2
+    assert metrics["actor/weight_at_clip"].item() == pytest.approx(2 / B)
 
 
 def test_wgcsl_advantage_comes_from_the_target_value_at_the_next_observation():

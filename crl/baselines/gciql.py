@@ -32,4 +32,7 @@ class GCIQL(ValueWeightedBC):
                                    algo.iql_expectile)
         advantage = q_target.min(dim=-1).values - v.detach()
         weights = awr_weights(advantage, algo.iql_temperature, algo.iql_max_weight)
-        return loss, weights, metrics | {"critic/advantage": advantage.mean()}
+        # the share of the batch at the clip: where it is large, the weights single out those samples by the clip
+        # alone, not by their advantage's size
+        at_clip = (weights >= algo.iql_max_weight).float().mean()
+        return loss, weights, metrics | {"critic/advantage": advantage.mean(), "actor/weight_at_clip": at_clip}
