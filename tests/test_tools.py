@@ -468,8 +468,8 @@ def test_weight_probe_reweighs_with_another_weight_setting(tiny_wgcsl_mixture, c
     # share lies in (1/16, 2/16] and the heaviest tenth (one sample) holds at least half the weight
     sharp = ["--set", "algo.wgcsl_baw_delta=100", "--set", "algo.wgcsl_baw_max=90", "--set", "algo.wgcsl_baw_floor=0"]
     lines = run_tool("weight_probe", [wgcsl, "--batches", 2, *sharp], capsys, monkeypatch).splitlines()
-    assert lines[0].endswith("batches of 16, weights with algo.wgcsl_baw_delta=100, weights with "
-                             "algo.wgcsl_baw_max=90, weights with algo.wgcsl_baw_floor=0")
+    assert lines[0].endswith("batches of 16, weights with algo.wgcsl_baw_delta=100, algo.wgcsl_baw_max=90, "
+                             "algo.wgcsl_baw_floor=0")
     numbers = dict(re.findall(r"\s*([^;]+?) (-?[\d.]+)(?:;|$)", lines[1]))
     assert 1 / 16 < float(numbers["ess"]) <= 2 / 16 + 1e-3 and float(numbers["top-10% mass"]) >= 0.5
     for bad, message in ((["--set", "algo.discount=0.5"], "--set algo.discount=0.5: expected KEY=VALUE with KEY "

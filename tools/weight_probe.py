@@ -35,7 +35,7 @@ import torch
 from crl.algorithms import module_from_checkpoint
 from crl.baselines.losses import effective_sample_share
 from crl.baselines.weighted import ValueWeightedBC, replace_goals_by_next
-from crl.config import ConfigError, apply_overrides, from_container
+from crl.config import ConfigError, apply_overrides
 from crl.data.datamodule import GoalDataModule
 from crl.plots import read_metrics
 from crl.policy import load_checkpoint
@@ -104,9 +104,9 @@ def probe_run(run: str, batches: int, overrides: list[tuple[str, str]] = ()) -> 
     if not isinstance(module, ValueWeightedBC):
         raise SystemExit(f"{ckpt_path}: algo.method {module.hparams['config']['algo']['method']!r} is not a "
                          "value-weighted baseline (valid: gciql, wgcsl, gofar)")
-    cfg = from_container(module.hparams["config"])
+    cfg = module.cfg  # the module reads module.algo, a node of this config: overriding it here reweighs the batches
     try:
-        module.algo = apply_overrides(cfg, list(overrides)).algo
+        apply_overrides(cfg, list(overrides))
     except ConfigError as exc:
         raise SystemExit(f"--set {exc}") from exc
     path = dataset_path(cfg)
@@ -130,7 +130,7 @@ def probe_run(run: str, batches: int, overrides: list[tuple[str, str]] = ()) -> 
                 summary |= mixture_fit_summary(actor, actor(obs, goal), b["action"], weights)
             for name, value in summary.items():
                 totals[name] = totals.get(name, 0.0) + value / batches
-    weighted_by = "".join(f", weights with {key}={value}" for key, value in overrides)
+    weighted_by = f", weights with {', '.join(f'{key}={value}' for key, value in overrides)}" if overrides else ""
     print(f"{run}: {cfg.algo.method.value}, {actor.components} component(s), step {step}, {batches} held-out "
           f"batches of {cfg.data.batch_size}{weighted_by}", flush=True)
     print("  " + "; ".join(f"{name} {value:.3f}" for name, value in totals.items()), flush=True)
